@@ -1,6 +1,7 @@
 """The `jaxgran` command. It only parses arguments and calls the Python API.
 
     jaxgran run [--steps N] [--velocity V] [--mu MU] [--quiet]
+    jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
 
 Until the config-file pipeline lands (SPEC §6), `run` performs a short drag run on the
 built-in lattice configuration and prints the measured drag.
@@ -13,6 +14,9 @@ import sys
 import time
 
 import numpy as np
+
+from .config import ConfigError
+from .config import load as load_config
 
 
 def _block_error(x, n_blocks=10):
@@ -64,6 +68,30 @@ def run(args) -> int:
     return 0
 
 
+def pack(config: dict, args) -> int:
+    from .compression import PackingError
+    from .lammps_data import write_data
+    from .packing import make_packing
+
+    say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
+    try:
+        atoms, record = make_packing(config, progress=say, use_store=not args.no_store)
+    except PackingError as err:
+        print(f"jaxgran pack: {err}", file=sys.stderr)
+        return 1
+    write_data(args.out, atoms, areal_density=config["grains"]["areal_density"])
+    grains = int(np.sum(atoms.types <= 2) - np.sum(atoms.types == 2) // 2)
+    source = "from the packing store" if record.get("from_store") else (
+        f"made in {record['report']['wall_time_s']:.1f} s")
+    print(f"{args.out}: {grains} grains, phi = {record['phi']:.5f}, seed {record['seed']}, "
+          f"{source}; {record['homogeneity']['message']}")
+    if args.picture:
+        from .plots import save_packing_figure
+
+        save_packing_figure(atoms, args.picture)
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(
         prog="jaxgran",
@@ -83,7 +111,27 @@ def main(argv=None) -> int:
     p.add_argument("--transient", type=float, default=0.002,
                    help="intruder travel discarded before averaging, m")
     p.add_argument("--quiet", action="store_true", help="print only the result")
+    p = sub.add_parser(
+        "pack", help="make the packing a config asks for and write it as a LAMMPS data file",
+        description="Make the packing of CONFIG (random insertion, then compression and "
+        "relaxation for phi above packing.insert_phi), check its homogeneity (regenerating "
+        "with the next seed up to packing.retries times), keep it in the packing store and "
+        "write it as a LAMMPS data file (atom_style hybrid sphere molecular).")
+    p.add_argument("config", nargs="?", help="TOML config (default: the built-in one)")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override one config entry (repeatable), e.g. --set system.phi=0.43")
+    p.add_argument("--out", required=True, help="the LAMMPS data file to write")
+    p.add_argument("--picture", help="also draw the packing (PNG), as the paper's Fig. 1")
+    p.add_argument("--no-store", action="store_true",
+                   help="neither read nor write the packing store")
+    p.add_argument("--quiet", action="store_true", help="print only the result")
     args = parser.parse_args(argv)
+    if args.command == "pack":
+        try:
+            config = load_config(args.config, args.set)
+        except ConfigError as err:
+            parser.error(str(err))
+        return pack(config, args)
     if args.command == "run":
         problems = []
         if args.steps <= 0 or args.steps % args.sample_every:

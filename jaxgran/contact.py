@@ -43,6 +43,9 @@ class ContactParams:
     - `kn`, `kt`: normal and tangential stiffness (kg m^-1 s^-2).
     - `gamma_n`, `gamma_t`: normal and tangential damping ((m s)^-1).
     - `mu`: Coulomb friction coefficient.
+    - `viscous`: background viscous damping rate (1/s): every grain feels `-viscous m v` and
+      `-viscous I omega` (LAMMPS `fix viscous`, per unit mass). Not part of the paper's drag
+      model (default 0); the packing protocol uses it to let a compressed packing come to rest.
     """
 
     kn: jax.Array | float = 2.0e9
@@ -50,6 +53,7 @@ class ContactParams:
     gamma_n: jax.Array | float = 8.0e6
     gamma_t: jax.Array | float = 8.0e6
     mu: jax.Array | float = 0.5
+    viscous: jax.Array | float = 0.0
 
 
 @jax.tree_util.register_dataclass

@@ -60,6 +60,13 @@ def evaluate_forces(state: State, system: System, lists: ContactLists, params: C
     body_force, body_torque = rigid.sum_to_bodies(
         force[n:].reshape(nb, 2, 2), torque[n:].reshape(nb, 2), lever
     )
+    # background viscous damping (zero in the drag experiment): F = -c m v, T = -c I omega,
+    # on free disks and on dumbbell bodies as wholes
+    c = params.viscous
+    force = force.at[:n].add(-c * system.mass[:n, None] * p.velocity[:n])
+    torque = torque.at[:n].add(-c * system.disk_inertia * p.spin[:n])
+    body_force = body_force - c * system.body_mass[:, None] * b.velocity
+    body_torque = body_torque - c * system.body_inertia * b.spin
     walls = system.n_walls
     particles = replace(
         p,

@@ -1,13 +1,17 @@
 """Packings: random sequential insertion of disks and dumbbells around the intruder (SPEC §2).
 
-This is the first step of the paper's protocol (phi = 0.43 directly; denser packings start from
-it in a taller box and are compressed, which is not here yet). Insertion is vectorized: a batch
+This is the first step of the paper's protocol: phi = 0.43 directly; denser packings start from
+it in a taller channel and are compressed (`compression.py`). `make_packing` runs the whole
+protocol for a config: store lookup, generation, homogeneity check (`homogeneity.py`), retries
+with the next seed, storing. Insertion is vectorized: a batch
 of candidates is drawn at once, tested against the grains already placed through a cell grid,
 and against each other (a candidate is refused when it overlaps an earlier candidate of its
 batch, whether or not that one was kept); refused grains are redrawn in the next batch.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -99,9 +103,10 @@ def random_insertion(lx: float, h: float, phi: float, dumbbell_fraction: float =
 
     Grains are drawn in a random order with the dumbbell fraction (by bodies) and diameters
     uniform in `[1 - p, 1 + p]` x nominal; dumbbells get a random orientation; a candidate
-    overlapping a grain, the intruder (at the origin) or a wall is redrawn. Insertion stops at
-    the first grain that would exceed the target area, so `phi` is reached from below within
-    one grain's area.
+    overlapping a grain, the intruder (at the origin) or a wall is redrawn. The grains are
+    drawn until the next would exceed the target area; the remaining gap is then filled with
+    the largest of 64 draws that fits, repeatedly, so `phi` is reached from below within a
+    small fraction of the smallest grain's area.
 
     **Returns:** the atoms (types 1-4, lobes paired by molecule id), velocities zero.
     """
@@ -115,15 +120,29 @@ def random_insertion(lx: float, h: float, phi: float, dumbbell_fraction: float =
     free = lx * (2 * h - WALL_DIAMETER) - np.pi / 4 * intruder_diameter**2
     target = phi * free
 
-    # the grains to insert, in order
-    kinds, sizes, area = [], [], 0.0
-    while True:
+    def draw():
         dumbbell = rng.random() < dumbbell_fraction
         d = (lobe_diameter if dumbbell else disk_diameter) * rng.uniform(
             1 - polydispersity, 1 + polydispersity)
-        a = np.pi / 4 * d * d * (2 if dumbbell else 1)
+        return dumbbell, d, np.pi / 4 * d * d * (2 if dumbbell else 1)
+
+    # the grains to insert, in order
+    kinds, sizes, area = [], [], 0.0
+    while True:
+        dumbbell, d, a = draw()
         if area + a > target:
             break
+        kinds.append(dumbbell)
+        sizes.append(d)
+        area += a
+    # close the gap to the target (up to one grain, 1/N of it) with the largest of a few
+    # draws that still fits, until none does: phi is then hit within a small fraction of a
+    # grain also in small boxes (the last grains' sizes are conditioned on fitting)
+    while target - area > 1e-5 * target:
+        fits = [g for g in (draw() for _ in range(64)) if g[2] <= target - area]
+        if not fits:
+            break
+        dumbbell, d, a = max(fits, key=lambda g: g[2])
         kinds.append(dumbbell)
         sizes.append(d)
         area += a
@@ -213,3 +232,156 @@ def random_insertion(lx: float, h: float, phi: float, dumbbell_fraction: float =
     return AtomData(ids=ids, types=types, molecule=mol, position=pos, diameter=np.array(diam),
                     velocity=np.zeros_like(pos), omega=np.zeros(len(types)),
                     box=(-0.5 * lx, 0.5 * lx, -h - WALL_DIAMETER, h + WALL_DIAMETER))
+
+
+def overlaps(atoms: AtomData) -> dict:
+    """Largest overlaps of a packing, relative to the smaller radius of each pair.
+
+    Pairs exempt: a dumbbell's own lobes, wall-wall. Periodic in x.
+
+    **Returns:** dict `grain`, `wall`, `intruder`: the largest `xi / min(r_i, r_j)` of
+    grain-grain, grain-wall and grain-intruder pairs (0 when nothing overlaps), and `pairs`:
+    the number of overlapping pairs.
+    """
+    from scipy.spatial import cKDTree
+
+    t = np.asarray(atoms.types)
+    p = np.asarray(atoms.position, dtype=np.float64).copy()
+    r = 0.5 * np.asarray(atoms.diameter, dtype=np.float64)
+    xlo, xhi, ylo, yhi = atoms.box
+    lx = xhi - xlo
+    p[:, 0] = np.mod(p[:, 0] - xlo, lx)
+    p[:, 1] -= min(ylo, p[:, 1].min()) - 1.0
+    span = p[:, 1].max() + 1.0
+    tree = cKDTree(p, boxsize=(lx, 4 * span))  # y never wraps: the box is 4x taller
+    small = t != TYPE_INTRUDER
+    pairs = tree.query_pairs(2 * r[small].max(), output_type="ndarray")
+    big = np.flatnonzero(~small)
+    if len(big):
+        near = tree.query_ball_point(p[big[0]], r[big[0]] + r[small].max())
+        pairs = np.vstack([pairs, np.array([[big[0], j] for j in near if j != big[0]],
+                                           dtype=np.int64).reshape(-1, 2)])
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = p[i] - p[j]
+    d[:, 0] -= lx * np.round(d[:, 0] / lx)
+    xi = r[i] + r[j] - np.hypot(d[:, 0], d[:, 1])
+    exempt = (atoms.molecule[i] == atoms.molecule[j]) | ((t[i] == TYPE_WALL) & (t[j] == TYPE_WALL))
+    rel = np.where(exempt | (xi <= 0), 0.0, xi / np.minimum(r[i], r[j]))
+    wall = (t[i] == TYPE_WALL) | (t[j] == TYPE_WALL)
+    intruder = (t[i] == TYPE_INTRUDER) | (t[j] == TYPE_INTRUDER)
+    grain = ~wall & ~intruder
+    return dict(grain=float(rel[grain].max(initial=0)), wall=float(rel[wall].max(initial=0)),
+                intruder=float(rel[intruder].max(initial=0)), pairs=int(np.sum(rel > 0)))
+
+
+def insertion_height(lx: float, h: float, phi: float, insert_phi: float,
+                     intruder_diameter: float) -> float:
+    """Wall position of the taller channel in which insertion at `insert_phi` puts the grain
+    area that fills the channel of walls at `+-h` to `phi`."""
+    intruder = np.pi / 4 * intruder_diameter**2
+    grain_area = phi * (lx * (2 * h - WALL_DIAMETER) - intruder)
+    return 0.5 * ((grain_area / insert_phi + intruder) / lx + WALL_DIAMETER)
+
+
+def protocol_of(config: dict):
+    """The compression protocol of a resolved config's `[packing]` table."""
+    from .compression import Protocol
+
+    p = config["packing"]
+    return Protocol(strain_rate=p["strain_rate"], mu=p["mu"], viscous=p["viscous"],
+                    ke_per_grain=p["ke_per_grain"], overlap_limit=p["overlap_limit"],
+                    stage_ke_per_grain=p["stage_ke_per_grain"], stage_steps=p["stage_steps"],
+                    max_steps=p["max_steps"], dt=p["dt"])
+
+
+def generate(config: dict, seed: int, progress=None):
+    """One packing of a resolved config with a given seed, without the homogeneity check.
+
+    Area fractions up to `packing.insert_phi` are made by random insertion directly; denser
+    ones by insertion in a taller channel, then compression and relaxation
+    (`compression.compress`).
+
+    **Returns:** `(atoms, report)`.
+    """
+    from .compression import compress
+    from .contact import ContactParams
+
+    s, g, c = config["system"], config["grains"], config["contact"]
+    lx, h, phi = s["lx"], s["h"], s["phi"]
+    diameter = config["intruder"]["diameter"]
+    insert_phi = config["packing"]["insert_phi"]
+    common = dict(dumbbell_fraction=s["dumbbell_fraction"], intruder_diameter=diameter,
+                  seed=seed, disk_diameter=g["disk_diameter"], lobe_diameter=g["lobe_diameter"],
+                  polydispersity=s["polydispersity"])
+    t0 = time.perf_counter()
+    if phi <= insert_phi:
+        atoms = random_insertion(lx, h, phi, **common)
+        return atoms, dict(method="insertion", steps=0,
+                           wall_time_s=time.perf_counter() - t0)
+    h0 = insertion_height(lx, h, phi, insert_phi, diameter)
+    loose = random_insertion(lx, h0, insert_phi, **common)
+    insertion_time = time.perf_counter() - t0
+    contact = ContactParams(kn=c["kn"], kt=c["kt"], gamma_n=c["gamma_n"], gamma_t=c["gamma_t"])
+    atoms, report = compress(loose, h, protocol_of(config), contact,
+                             areal_density=g["areal_density"], inertia=g["inertia"],
+                             progress=progress)
+    report.update(method="insertion + compression", insertion_h=h0,
+                  insertion_time_s=insertion_time,
+                  wall_time_s=time.perf_counter() - t0)
+    return atoms, report
+
+
+def make_packing(config: dict, progress=None, use_store: bool = True):
+    """The packing a resolved config asks for: from the store if it was made before, else
+    generated, checked for homogeneity (regenerated with the next seed up to
+    `packing.retries` times) and stored.
+
+    **Returns:** `(atoms, record)`: the record holds the seed used, the protocol's report and
+    the homogeneity check. **Raises:** `PackingError` when no seed gives a homogeneous packing
+    (the last attempt is attached).
+    """
+    from . import homogeneity, store
+    from .compression import PackingError
+
+    if use_store:
+        found = store.lookup(config)
+        if found is not None:
+            atoms, record = found
+            return atoms, dict(record, from_store=True)
+    s, p = config["system"], config["packing"]
+    failures = []
+    for attempt in range(p["retries"] + 1):
+        seed = s["seed"] + attempt
+        atoms, report = generate(config, seed, progress)
+        check = homogeneity.check(atoms, s["h"], cell=p["homogeneity_cell"],
+                                  band=p["homogeneity_band"], wall_margin=p["homogeneity_margin"],
+                                  tolerance=p["homogeneity_tolerance"])
+        record = dict(seed=seed, requested_seed=s["seed"], report=report,
+                      phi=grain_area_fraction(atoms, s["h"]), overlaps=overlaps(atoms),
+                      homogeneity=dict(ok=check.ok, within_tolerance=check.within_tolerance,
+                                       message=check.message(), phi_region=check.phi_region,
+                                       y=check.y, phi_y=check.phi_y, x=check.x,
+                                       phi_x=check.phi_x),
+                      code_version=_code_version())
+        if check.ok:
+            if use_store:
+                store.save(config, atoms, record)
+            return atoms, dict(record, from_store=False)
+        failures.append(f"seed {seed}: {check.message()}")
+        if progress is not None:
+            progress(f"packing with seed {seed} failed the homogeneity check: "
+                     f"{check.message()}")
+    raise PackingError("no homogeneous packing within packing.retries = "
+                       f"{p['retries']}: " + "; ".join(failures), atoms=atoms, report=record)
+
+
+def _code_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    from .store import PACKING_VERSION
+
+    try:
+        package = version("jaxgran")
+    except PackageNotFoundError:
+        package = "unknown"
+    return f"jaxgran {package}, packing algorithm {PACKING_VERSION}"

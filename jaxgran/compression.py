@@ -1,0 +1,292 @@
+"""Dense packings (SPEC §2): a loose packing in a taller channel is compressed to the target
+wall gap with the engine, then relaxed until its kinetic energy is below a threshold.
+
+The protocol, and why:
+
+- **Affine compression.** Moving only the walls (the paper: "slowly moving the walls towards
+  each other") compacts the grains next to the walls first; at the speeds a run can afford
+  (LAMMPS at 1 m/s) the compaction fronts leave a depleted band along the middle, exactly
+  where the intruder moves (SPEC §2). Here the walls move *and* every grain's distance to the
+  channel's mid-plane shrinks by the same factor at the same time: before every step the y
+  coordinates of disks and dumbbell centres (orientations kept) and the walls' inner surfaces
+  are multiplied by `exp(-strain_rate dt)`, a uniform strain of the whole packing in y (x is
+  periodic and unchanged), while the engine integrates the contacts. The wall speed is
+  `strain_rate * (h - w/2)` (0.475 m/s at the default 5/s for walls at +-0.1 m, 14 m/s for the
+  paper's +-3 m, where the grains near the walls move no faster relative to their
+  neighbours than anywhere else). The intruder stays at the origin (the mid-plane).
+  The compression pauses, chunk by chunk, while the largest overlap exceeds
+  `overlap_limit` of a radius or the kinetic energy `stage_ke_per_grain` per grain (a safety
+  near jamming; with the defaults it rarely acts).
+- **Friction** during compression and relaxation is its own knob (`mu`, default 0, as in the
+  LAMMPS packings of SPEC §2): frictionless grains slide past each other and reach a dense,
+  isotropic state; with friction the compressed packing holds more stress at the same
+  phi and dissipates more (see the closing note of the packings issue for the measured effect).
+- **Viscous damping** (`viscous`, a rate in 1/s on every grain, LAMMPS `fix viscous` per unit
+  mass) drains the energy the compression puts in, also from grains that are not touching
+  anything (below jamming a packing is not a contact network, and a free grain keeps its
+  velocity forever without it).
+- **Relaxation** runs after the last stage until the grains' kinetic energy (translation and
+  rotation) is below `ke_per_grain * n_grains`. The paper's threshold is 1e-9 J for 188 000
+  grains, 5.3e-15 J per grain: kinetic energy is extensive, so the same per-grain agitation
+  (an rms speed of about 3e-6 m/s) is the same threshold per grain at any size.
+
+A run that cannot reach the threshold within `max_relax_steps` raises `PackingError`, with
+the kinetic energy reached.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import bodies as rigid
+from .contact import ContactParams
+from .lammps_data import AtomData
+from .neighbors import ContactLists, minimum_image
+from .integrate import step
+from .neighbors import max_displacement_sq
+from .simulation import _evaluate, prepare, simulate
+from .state import State, System, kinetic_energy, replace
+from .systems import WALL_DIAMETER, from_atoms, to_atoms
+
+#: the paper's relaxation threshold, 1e-9 J for 188 000 grains, per grain
+PAPER_KE_PER_GRAIN = 1e-9 / 188_000
+
+
+class PackingError(RuntimeError):
+    """A packing that could not be made as asked; `atoms` holds where it got to, if anywhere."""
+
+    def __init__(self, message, atoms=None, report=None):
+        super().__init__(message)
+        self.atoms = atoms
+        self.report = report
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """Knobs of the compression and relaxation (config table `[packing]`)."""
+
+    strain_rate: float = 5.0  # 1/s: the fastest the gap may shrink (exp(-strain_rate t))
+    mu: float = 0.0  # friction during compression and relaxation
+    viscous: float = 1000.0  # 1/s background damping rate on every grain
+    ke_per_grain: float = PAPER_KE_PER_GRAIN  # J, final relaxation threshold per grain
+    overlap_limit: float = 0.02  # largest overlap / smaller radius that lets compression go on
+    stage_ke_per_grain: float = 1e-5  # J: the agitation that lets compression go on
+    stage_steps: int = 100  # engine steps between two scalings
+    relax_chunk: int = 2000  # steps between two kinetic-energy checks while relaxing
+    max_steps: int = 2_000_000  # compression and relaxation together
+    dt: float = 2e-6
+
+
+def _largest_overlap(state: State, system: System, lists: ContactLists, params) -> dict:
+    """`observe` hook: the largest overlap over the smaller radius, of all candidate pairs."""
+    del params
+    p = state.particles.position
+    n = p.shape[0]
+    pi, pj = jnp.minimum(lists.pair_i, n - 1), jnp.minimum(lists.pair_j, n - 1)
+    dx, dy = minimum_image(p[pi, 0] - p[pj, 0], p[pi, 1] - p[pj, 1], system)
+    xi = lists.radius_i + lists.radius_j - jnp.sqrt(dx * dx + dy * dy)
+    rel = jnp.where(lists.candidate, xi / jnp.minimum(lists.radius_i, lists.radius_j), 0.0)
+    worst = jnp.max(rel, initial=0.0)
+    if system.has_intruder:
+        k = jnp.minimum(lists.intruder_neighbors, system.n_mobile - 1)
+        dx, dy = minimum_image(p[k, 0] - state.intruder.position[0],
+                               p[k, 1] - state.intruder.position[1], system)
+        r = system.radius[k]
+        xi = r + system.intruder_radius - jnp.sqrt(dx * dx + dy * dy)
+        worst = jnp.maximum(worst, jnp.max(jnp.where(lists.intruder_candidate, xi / r, 0.0),
+                                           initial=0.0))
+    return dict(max_overlap=worst, kinetic_energy=kinetic_energy(state, system))
+
+
+def _scale_y(state: State, system: System, factor):
+    """Shrink the channel by `factor` about its mid-plane: the y coordinate of every disk and
+    dumbbell centre times `factor`, each wall's inner surface (at `+-(h - w/2)`) likewise."""
+    p, b = state.particles, state.bodies
+    n, nm = system.n_disks, system.n_mobile
+    scale = jnp.array([1.0, 1.0]).at[1].set(factor)
+    disks = p.position[:n] * scale
+    centres = b.position * scale
+    lobes, _, _ = rigid.lobe_kinematics(centres, b.orientation, b.velocity, b.spin,
+                                        system.lobe_offset)
+    walls = p.position[nm:]
+    y = walls[:, 1]
+    walls = walls.at[:, 1].set(y * factor + jnp.sign(y) * (0.5 * WALL_DIAMETER) * (1 - factor))
+    position = jnp.concatenate([disks, lobes.reshape(-1, 2), walls])
+    return replace(state, particles=replace(p, position=position),
+                   bodies=replace(b, position=centres))
+
+
+def _place_walls(state: State, system: System, h):
+    p = state.particles
+    walls = p.position[system.n_mobile:]
+    walls = walls.at[:, 1].set(jnp.sign(walls[:, 1]) * h)
+    position = jnp.concatenate([p.position[: system.n_mobile], walls])
+    return replace(state, particles=replace(p, position=position))
+
+
+@jax.jit
+def _compress_chunk(state: State, system: System, lists: ContactLists, params, dt, factor,
+                    n_steps):
+    """`n_steps` steps (traced) of the engine, the channel shrunk by `factor` before each.
+
+    The lists' reference positions are shrunk with the particles, so the displacement test
+    measures motion relative to the compression; the compression itself changes the distance
+    of a listed pair by at most `(1 - factor^n) * cutoff`, far below the skin over a chunk.
+
+    **Returns:** `(state, moved_sq)` as `integrate.run_chunk`.
+    """
+    scale = jnp.array([1.0, 1.0]).at[1].set(factor)
+
+    def one_step(k, carry):
+        state, reference, moved_sq = carry
+        state = _scale_y(state, system, factor)
+        reference = reference * scale
+        shrunk = replace(lists, reference=reference)
+        state = step(state, system, shrunk, params, dt)
+        d2 = max_displacement_sq(state.particles.position, state.intruder.position, shrunk,
+                                 system)
+        return state, reference, jnp.maximum(moved_sq, d2)
+
+    moved0 = jnp.zeros((), state.particles.position.dtype)
+    state, _, moved_sq = jax.lax.fori_loop(0, n_steps, one_step,
+                                           (state, lists.reference, moved0))
+    return state, moved_sq
+
+
+@jax.jit
+def _status(state: State, system: System, lists: ContactLists):
+    out = _largest_overlap(state, system, lists, None)
+    return out["max_overlap"], out["kinetic_energy"]
+
+
+def _grain_count(system: System) -> int:
+    return system.n_disks + system.n_bodies
+
+
+def packing_atoms(state: State, system: System, layout, template: AtomData, h: float):
+    """The atoms of a state, in the template's id order, wrapped into the box of walls at
+    `+-h` (image flags zero; `write_data` puts each dumbbell's lobes in one image)."""
+    lx = system.lx
+    rows = to_atoms(state, system, layout, template.box)
+    order = np.argsort(template.ids)
+    if not np.array_equal(template.ids[order], rows["ids"]):
+        raise ValueError("the state does not hold the template's atoms")
+    position = np.empty_like(rows["position"])
+    velocity = np.empty_like(rows["velocity"])
+    omega = np.empty_like(rows["omega"])
+    position[order], velocity[order], omega[order] = (rows["position"], rows["velocity"],
+                                                      rows["omega"])
+    position[:, 0] = np.mod(position[:, 0] + 0.5 * lx, lx) - 0.5 * lx
+    box = (-0.5 * lx, 0.5 * lx, -h - WALL_DIAMETER, h + WALL_DIAMETER)
+    return template.replace(position=position, velocity=velocity, omega=omega, box=box,
+                            image=None)
+
+
+def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
+             contact: ContactParams | None = None, areal_density: float = 20.0,
+             inertia: str = "disk", progress=None):
+    """Compress a packing with walls at `+-h0` (from its box) to walls at `+-h`, then relax.
+
+    The channel shrinks continuously at `strain_rate` in chunks of `stage_steps` steps
+    (lists rebuilt after each, springs carried), pausing a chunk whenever the packing is too
+    overlapped or agitated (see the module docstring); then the grains relax, with the walls
+    at `+-h` exactly, until the kinetic energy is below the threshold.
+
+    **Arguments:**
+    - `atoms`: a loose packing (e.g. from `random_insertion` in a taller channel).
+    - `h`: the target wall position (m), below the current one.
+    - `protocol`: the knobs (see `Protocol` and the module docstring).
+    - `contact`: the contact law (its `mu` and `viscous` are replaced by the protocol's).
+    - `progress`: optional `progress(text)`.
+
+    **Returns:** `(atoms, report)`: the relaxed packing in a box of walls at `+-h`, and a dict
+    (`steps`, `compression_steps`, `relax_steps`, `kinetic_energy`, `threshold`,
+    `max_overlap`, `wall_speed`, `rebuilds`, `wall_time_s`).
+    """
+    t0 = time.perf_counter()
+    protocol = Protocol() if protocol is None else protocol
+    contact = ContactParams() if contact is None else contact
+    w = WALL_DIAMETER
+    h0 = float(atoms.box[3]) - w
+    if not h < h0:
+        raise ValueError(f"system.h ({h} m) must be below the loose packing's walls ({h0} m)")
+    system, state, layout = from_atoms(atoms, areal_density, inertia, intruder_velocity=0.0)
+    params = dataclasses.replace(contact, mu=protocol.mu, viscous=protocol.viscous)
+    dt, n_grains = protocol.dt, _grain_count(system)
+    half_gap, target = h0 - 0.5 * w, h - 0.5 * w
+    lists, rebuilds, steps, stage = None, 0, 0, 0
+    overlap, energy = 0.0, 0.0
+
+    def advance(state, lists, n_steps):
+        state, lists, samples, info = simulate(
+            state, system, params, dt, n_steps, sample_every=protocol.stage_steps,
+            lists=lists, setup=True, observe=_largest_overlap)
+        return (state, lists, info.rebuilds, float(samples["max_overlap"][-1]),
+                float(samples["kinetic_energy"][-1]))
+
+    def give_up(what):
+        raise PackingError(
+            f"{what} within packing.max_steps = {protocol.max_steps} (walls at "
+            f"+-{half_gap + 0.5 * w:.4g} m, target +-{h} m; largest overlap {overlap:.3g} of "
+            f"a radius, kinetic energy {energy:.3g} J): the target phi may be beyond jamming "
+            "for this mixture, or the protocol too fast",
+            atoms=packing_atoms(state, system, layout, atoms, half_gap + 0.5 * w))
+
+    skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile])))
+    lists, state, _ = prepare(state, system, skin)
+    state = _evaluate(state, system, lists, params, dt, False)  # forces before the first step
+    chunk = protocol.stage_steps
+    per_step = math.exp(-protocol.strain_rate * dt)
+    while half_gap > target * (1 + 1e-12):
+        if steps >= protocol.max_steps:
+            give_up("compression did not reach the target gap")
+        overlap, energy = (float(v) for v in _status(state, system, lists))
+        ready = (overlap <= protocol.overlap_limit
+                 and energy <= protocol.stage_ke_per_grain * n_grains)
+        # pause the compression while the packing is too agitated or overlapped
+        factor = max(per_step, (target / half_gap) ** (1.0 / chunk)) if ready else 1.0
+        saved_state, saved_lists = state, lists
+        new_state, moved_sq = _compress_chunk(state, system, lists, params, dt, factor, chunk)
+        if float(moved_sq) > (0.5 * skin) ** 2:
+            if chunk == 1:
+                give_up("grains move more than half the skin within one step")
+            chunk = max(1, chunk // 2)
+            lists, state, _ = prepare(saved_state, system, skin, saved_lists)
+            rebuilds += 1
+            continue
+        state = new_state
+        half_gap *= factor**chunk
+        steps += chunk
+        stage += 1
+        lists, state, _ = prepare(state, system, skin, lists)
+        rebuilds += 1
+        if progress is not None and stage % 100 == 0:
+            progress(f"compression: {steps} steps, walls at +-{half_gap + 0.5 * w:.4f} m, "
+                     f"largest overlap {overlap:.2g}, kinetic energy {energy:.2g} J")
+    half_gap = target
+    state = _place_walls(state, system, h)  # exactly at +-h (the scalings leave round-off)
+    compression_steps = steps
+    threshold = protocol.ke_per_grain * n_grains
+    while energy >= threshold:
+        if steps >= protocol.max_steps:
+            give_up(f"relaxation did not bring the kinetic energy below {threshold:.3g} J "
+                    f"(packing.ke_per_grain = {protocol.ke_per_grain:g} J x {n_grains} grains)")
+        state, lists, n_builds, overlap, energy = advance(state, lists, protocol.relax_chunk)
+        rebuilds += n_builds
+        steps += protocol.relax_chunk
+        if progress is not None:
+            progress(f"relaxation: {steps - compression_steps} steps, kinetic energy "
+                     f"{energy:.3g} J (threshold {threshold:.3g} J)")
+    out = packing_atoms(state, system, layout, atoms, h)
+    report = dict(steps=steps, compression_steps=compression_steps,
+                  relax_steps=steps - compression_steps, kinetic_energy=energy,
+                  threshold=threshold, max_overlap=overlap,
+                  wall_speed=protocol.strain_rate * target, rebuilds=rebuilds,
+                  wall_time_s=time.perf_counter() - t0)
+    return out, report

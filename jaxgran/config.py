@@ -1,0 +1,296 @@
+"""Configuration: TOML files with the tables and keys of SPEC §6, validated once, at load.
+
+A config is plain data: `{table: {key: value}}` with every key present (defaults filled in).
+`load` reads a file (or nothing: the built-in defaults), applies `--set table.key=value`
+overrides, and checks every key: unknown tables or keys, wrong types and values out of range
+raise `ConfigError` naming the key and what is allowed, before anything is computed.
+
+Values given with `--set` are read as TOML values (`0.5`, `[0.01, 0.1]`, `true`, `"disk"`);
+anything that is not valid TOML is taken as a string.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+import tomllib
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+
+class ConfigError(ValueError):
+    """A config key with a wrong name, type or value."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Key:
+    """One config key: its default, accepted type and allowed range."""
+
+    default: Any
+    kind: str  # "float", "int", "bool", "str", "float|list" (a number or a list of them)
+    low: float | None = None
+    high: float | None = None
+    low_open: bool = False
+    high_open: bool = False
+    choices: tuple | None = None
+    optional: bool = False  # may be absent (default None)
+    doc: str = ""
+
+    def allowed(self) -> str:
+        if self.choices:
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        noun = {"float": "a number", "float|list": "a number", "int": "an integer",
+                "bool": "true or false", "str": "a string"}[self.kind]
+        if self.low is None and self.high is None:
+            return noun
+        left = "(" if self.low_open else "["
+        right = ")" if self.high_open else "]"
+        low = "-inf" if self.low is None else f"{self.low:g}"
+        high = "inf" if self.high is None else f"{self.high:g}"
+        return f"{noun} in {left}{low}, {high}{right}"
+
+
+def _f(default, low=None, high=None, doc="", **kw):
+    return Key(default, "float", low, high, doc=doc, **kw)
+
+
+def _i(default, low=None, high=None, doc="", **kw):
+    return Key(default, "int", low, high, doc=doc, **kw)
+
+
+#: every table and key, with defaults and ranges (SPEC §6 plus the packing protocol's knobs)
+SCHEMA: dict[str, dict[str, Key]] = {
+    "system": {
+        # random packings of these grains jam near 0.84-0.87: beyond 0.88 compression cannot go
+        "phi": _f(0.82, 0.0, 0.88, low_open=True, doc="area fraction, Eq. (3)"),
+        "dumbbell_fraction": _f(0.5, 0.0, 1.0, doc="fraction of grains that are dumbbells"),
+        "lx": _f(0.6, 0.0, 100.0, low_open=True, doc="periodic length (m)"),
+        "h": _f(0.3, 0.0, 100.0, low_open=True, doc="walls at y = +-h (m)"),
+        "polydispersity": _f(0.1, 0.0, 0.5, doc="diameters uniform in [1-p, 1+p] x nominal"),
+        "seed": _i(0, 0, 2**63 - 1, doc="random seed of the packing"),
+    },
+    "grains": {
+        "disk_diameter": _f(0.01, 0.0, 1.0, low_open=True, doc="mean disk diameter (m)"),
+        "lobe_diameter": _f(0.007, 0.0, 1.0, low_open=True, doc="mean lobe diameter (m)"),
+        "areal_density": _f(20.0, 0.0, None, low_open=True, doc="rho_A (kg/m^2)"),
+        "inertia": Key("disk", "str", choices=("disk", "sphere"),
+                       doc="moment of inertia prefactor 1/2 (disk) or 2/5 (sphere, LAMMPS)"),
+    },
+    "contact": {
+        "kn": _f(2.0e9, 0.0, None, low_open=True, doc="normal stiffness (kg m^-1 s^-2)"),
+        "kt": _f(2.456e9, 0.0, None, doc="tangential stiffness (kg m^-1 s^-2)"),
+        "gamma_n": _f(8.0e6, 0.0, None, doc="normal damping ((m s)^-1)"),
+        "gamma_t": _f(8.0e6, 0.0, None, doc="tangential damping ((m s)^-1)"),
+        "mu": _f(0.5, 0.0, 10.0, doc="friction coefficient"),
+    },
+    "intruder": {
+        "diameter": _f(0.05, 0.0, 10.0, low_open=True, doc="intruder diameter D (m)"),
+        "velocity": Key(0.25, "float|list", 0.0, 100.0, low_open=True,
+                        doc="intruder speed V (m/s), or a list of speeds for a scan"),
+        "travel": _f(0.3, 0.0, None, low_open=True, doc="distance the intruder moves (m)"),
+    },
+    "run": {
+        "dt": _f(2e-6, 0.0, 1e-3, low_open=True, doc="time step (s)"),
+        "steps": _i(None, 1, None, optional=True, doc="number of steps (overrides travel)"),
+        "transient": _f(0.0, 0.0, None, doc="travel discarded before averaging (m)"),
+        "sample_every": _i(100, 1, None, doc="steps between samples"),
+        "checkpoint_every": _i(0, 0, None, doc="steps between checkpoints (0: none)"),
+        "precision": Key("float64", "str", choices=("float64",), doc="floating point"),
+    },
+    "packing": {
+        "file": Key("", "str", doc="LAMMPS data file to run from instead of making a packing"),
+        "insert_phi": _f(0.45, 0.0, 0.5, low_open=True,
+                         doc="area fraction of random insertion before compression"),
+        "strain_rate": _f(5.0, 0.0, 1e4, low_open=True,
+                          doc="fastest compression rate (1/s) of the gap"),
+        "mu": _f(0.0, 0.0, 10.0, doc="friction coefficient during compression and relaxation"),
+        "viscous": _f(1000.0, 0.0, 1e5, doc="background damping rate during packing (1/s)"),
+        "ke_per_grain": _f(1e-9 / 188_000, 0.0, None, low_open=True,
+                           doc="relaxation threshold of kinetic energy per grain (J)"),
+        "overlap_limit": _f(0.02, 0.0, 0.5, low_open=True,
+                            doc="largest overlap / radius that lets compression go on"),
+        "stage_ke_per_grain": _f(1e-5, 0.0, None, low_open=True,
+                                 doc="kinetic energy per grain that lets compression go on (J)"),
+        "stage_steps": _i(100, 1, None, doc="steps between two compression scalings"),
+        "max_steps": _i(2_000_000, 1, None, doc="most steps of compression and relaxation"),
+        "dt": _f(2e-6, 0.0, 1e-3, low_open=True, doc="time step during packing (s)"),
+        "homogeneity_cell": _f(0.01, 0.0, None, low_open=True, doc="grid cell (m)"),
+        "homogeneity_band": _f(0.05, 0.0, None, low_open=True, doc="band width (m)"),
+        "homogeneity_margin": _f(0.02, 0.0, None, doc="width next to walls left out (m)"),
+        "homogeneity_tolerance": _f(0.02, 0.0, 1.0, low_open=True,
+                                    doc="allowed relative deviation of a band"),
+        "retries": _i(3, 0, 100, doc="new seeds tried when a packing fails the check"),
+        "store": Key("", "str", doc="packing store folder (default ~/.cache/jaxgran/packings "
+                                    "or $JAXGRAN_PACKING_STORE; 'none' disables it)"),
+    },
+    "output": {
+        "dir": Key("jaxgran-out", "str", doc="output folder"),
+        "dump_every": _i(0, 0, None, doc="steps between trajectory frames (0: none)"),
+    },
+}
+
+
+def defaults() -> dict:
+    """The built-in config: every key at its default (optional keys absent)."""
+    return {table: {k: copy.deepcopy(key.default) for k, key in keys.items()
+                    if not (key.optional and key.default is None)}
+            for table, keys in SCHEMA.items()}
+
+
+def _kind_ok(key: Key, value) -> bool:
+    def number(v):
+        return isinstance(v, int | float) and not isinstance(v, bool)
+
+    if key.kind == "float":
+        return number(value)
+    if key.kind == "int":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if key.kind == "bool":
+        return isinstance(value, bool)
+    if key.kind == "str":
+        return isinstance(value, str)
+    if key.kind == "float|list":
+        return number(value) or (isinstance(value, list) and len(value) > 0
+                                 and all(number(v) for v in value))
+    raise AssertionError(key.kind)
+
+
+def _in_range(key: Key, v) -> bool:
+    if key.choices is not None:
+        return v in key.choices
+    if not isinstance(v, int | float):
+        return True
+    if isinstance(v, float) and not math.isfinite(v):
+        return False
+    if key.low is not None and (v <= key.low if key.low_open else v < key.low):
+        return False
+    if key.high is not None and (v >= key.high if key.high_open else v > key.high):
+        return False
+    return True
+
+
+def _check_key(table: str, name: str, value) -> None:
+    key = SCHEMA[table][name]
+    where = f"{table}.{name}"
+    if not _kind_ok(key, value):
+        raise ConfigError(f"{where} must be {key.allowed()}"
+                          f"{' or a list of them' if key.kind == 'float|list' else ''}, "
+                          f"got {value!r} ({type(value).__name__})")
+    for v in value if isinstance(value, list) else [value]:
+        if not _in_range(key, v):
+            raise ConfigError(f"{where} must be {key.allowed()}, got {v!r}")
+
+
+def _check_relations(config: dict) -> None:
+    """Rules between keys (each message names the keys involved)."""
+    s, g, i, r = config["system"], config["grains"], config["intruder"], config["run"]
+    wall = 0.01
+    gap = 2 * s["h"] - wall
+    d_max = max(g["disk_diameter"], g["lobe_diameter"] * 2) * (1 + s["polydispersity"])
+    if i["diameter"] + 2 * d_max > gap:
+        raise ConfigError(
+            f"intruder.diameter ({i['diameter']} m) must leave room for grains between the "
+            f"walls: it must be below 2 system.h - 0.01 - 2 x largest grain = "
+            f"{gap - 2 * d_max:.4g} m")
+    if s["lx"] < i["diameter"] + 2 * d_max:
+        raise ConfigError(f"system.lx ({s['lx']} m) must be at least intruder.diameter + two "
+                          f"grains = {i['diameter'] + 2 * d_max:.4g} m")
+    if s["lx"] < 2 * wall:
+        raise ConfigError(f"system.lx ({s['lx']} m) must hold at least two wall disks")
+    steps = r.get("steps")
+    if steps is not None and steps % r["sample_every"]:
+        raise ConfigError(f"run.steps ({steps}) must be a multiple of run.sample_every "
+                          f"({r['sample_every']})")
+
+
+def validate(config: dict) -> dict:
+    """Check a config (every table and key known, types and ranges, relations).
+
+    **Returns:** the config with defaults filled in. **Raises:** `ConfigError`.
+    """
+    if not isinstance(config, dict):
+        raise ConfigError(f"a config is a table of tables, got {type(config).__name__}")
+    full = defaults()
+    for table, values in config.items():
+        if table not in SCHEMA:
+            raise ConfigError(f"unknown config table [{table}]; the tables are "
+                              + ", ".join(f"[{t}]" for t in SCHEMA))
+        if not isinstance(values, dict):
+            raise ConfigError(f"[{table}] must be a table of keys, got {values!r}")
+        for name, value in values.items():
+            if name not in SCHEMA[table]:
+                raise ConfigError(f"unknown key {table}.{name}; [{table}] has "
+                                  + ", ".join(SCHEMA[table]))
+            _check_key(table, name, value)
+            full[table][name] = value
+    _check_relations(full)
+    return full
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """`"table.key=value"` -> `(table, key, value)`, the value read as TOML."""
+    if "=" not in text:
+        raise ConfigError(f"--set takes table.key=value, got {text!r}")
+    dotted, raw = text.split("=", 1)
+    dotted = dotted.strip()
+    if dotted.count(".") != 1:
+        raise ConfigError(f"--set takes table.key=value (e.g. contact.mu=0.5), got {text!r}")
+    table, name = dotted.split(".")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return table, name, value
+
+
+def load(path: str | Path | None = None, overrides: Iterable[str] = ()) -> dict:
+    """Read a TOML config (None: the defaults), apply `table.key=value` overrides, validate.
+
+    **Returns:** the resolved config. **Raises:** `ConfigError` (also for unreadable files).
+    """
+    data: dict = {}
+    if path is not None:
+        try:
+            with open(path, "rb") as fh:
+                data = tomllib.load(fh)
+        except FileNotFoundError:
+            raise ConfigError(f"config file {path} not found") from None
+        except tomllib.TOMLDecodeError as err:
+            raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+    for text in overrides:
+        table, name, value = parse_override(text)
+        data.setdefault(table, {})
+        if not isinstance(data[table], dict):
+            raise ConfigError(f"[{table}] must be a table of keys")
+        data[table][name] = value
+    return validate(data)
+
+
+def dumps(config: dict) -> str:
+    """The config as TOML text (optional keys left out when unset)."""
+    return tomli_w.dumps({t: {k: v for k, v in keys.items() if v is not None}
+                          for t, keys in config.items()})
+
+
+def save(config: dict, path: str | Path) -> None:
+    """Write the config as TOML, atomically (temporary file, then rename)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(dumps(config))
+    tmp.replace(path)
+
+
+def describe() -> str:
+    """Every key with its default and allowed values (for `--help` and the README)."""
+    lines = []
+    for table, keys in SCHEMA.items():
+        lines.append(f"[{table}]")
+        for name, key in keys.items():
+            default = "unset" if key.default is None else repr(key.default)
+            lines.append(f"  {name} = {default}  # {key.doc}; {key.allowed()}")
+    return "\n".join(lines)
+

@@ -1,0 +1,73 @@
+"""The dense-packing protocol (SPEC §2): insertion in a taller channel, affine compression
+with the engine, relaxation below the kinetic-energy threshold."""
+
+import functools
+
+import numpy as np
+import pytest
+
+from jaxgran import config as cfg
+from jaxgran import homogeneity
+from jaxgran.compression import PackingError, compress
+from jaxgran.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL
+from jaxgran.packing import generate, grain_area_fraction, overlaps, random_insertion
+
+SMALL = ["system.lx=0.2", "system.h=0.08", "intruder.diameter=0.03", "system.phi=0.8",
+         "system.seed=2"]
+
+
+@functools.cache
+def dense(fraction=0.5):
+    config = cfg.load(overrides=SMALL + [f"system.dumbbell_fraction={fraction}"])
+    atoms, report = generate(config, seed=2)
+    return config, atoms, report
+
+
+def test_compressed_packing_is_dense_relaxed_and_clean():
+    config, atoms, report = dense()
+    h = config["system"]["h"]
+    t = atoms.types
+    # walls exactly at +-h, intruder at the origin, box of the target channel
+    np.testing.assert_array_equal(np.abs(atoms.position[t == TYPE_WALL, 1]), h)
+    np.testing.assert_array_equal(atoms.position[t == TYPE_INTRUDER], [[0.0, 0.0]])
+    assert atoms.box[3] == h + 0.01
+    # phi is the target from below, within one grain's area (this box holds ~270 grains;
+    # the 0.1% of the packings issue holds from ~1000 grains: test_packing_statistics)
+    grains = (t == TYPE_DISK) | (t == TYPE_LOBE)
+    largest = np.pi / 4 * 0.011**2
+    free = 0.2 * (2 * h - 0.01) - np.pi / 4 * 0.03**2
+    phi = grain_area_fraction(atoms, h)
+    assert 0 <= 0.8 - phi <= largest / free
+    # relaxed: kinetic energy below the paper's threshold per grain
+    assert report["kinetic_energy"] < report["threshold"]
+    n_grains = np.sum(t == TYPE_DISK) + np.sum(t == TYPE_LOBE) // 2
+    assert report["threshold"] == pytest.approx(1e-9 / 188_000 * n_grains)
+    # overlaps: stated tolerance 1e-4 of the smaller radius (measured ~1e-5), walls and
+    # intruder included; every grain between the walls
+    worst = overlaps(atoms)
+    assert max(worst["grain"], worst["wall"], worst["intruder"]) < 1e-4, worst
+    y, r = atoms.position[grains, 1], 0.5 * atoms.diameter[grains]
+    assert np.all(np.abs(y) - r < h)
+    # dumbbells stayed rigid: lobes one lobe diameter apart
+    lobes = np.flatnonzero(t == TYPE_LOBE)
+    a, b = atoms.position[lobes[0::2]], atoms.position[lobes[1::2]]
+    gap = a - b
+    gap[:, 0] -= 0.2 * np.round(gap[:, 0] / 0.2)
+    np.testing.assert_allclose(np.hypot(*gap.T), atoms.diameter[lobes[0::2]], rtol=1e-9)
+    # the homogeneity check passes (at this size it can only catch a significant deviation)
+    assert homogeneity.check(atoms, h).ok
+
+
+def test_compression_that_cannot_finish_says_why():
+    loose = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=0)
+    from jaxgran.compression import Protocol
+
+    with pytest.raises(PackingError, match=r"packing\.max_steps = 500") as err:
+        compress(loose, 0.08, Protocol(max_steps=500))
+    assert err.value.atoms is not None  # where it got to is kept
+
+
+def test_target_must_be_below_the_loose_walls():
+    loose = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=0)
+    with pytest.raises(ValueError, match=r"system\.h"):
+        compress(loose, 0.2)
