@@ -54,8 +54,8 @@ def main():
                              seconds=seconds))
     else:
         print("| lx x h (m) | grains | phi | steps (compress + relax) | seconds | "
-              "grain-steps/s | max overlap / r | homogeneity |")
-        print("|---|---|---|---|---|---|---|---|")
+              "grain-steps/s | max overlap / r | contacts per grain | homogeneity |")
+        print("|---|---|---|---|---|---|---|---|---|")
         for size in a.sizes.split(","):
             lx, h = (float(v) for v in size.split("x"))
             config = cfg.load(overrides=[f"system.lx={lx}", f"system.h={h}",
@@ -71,12 +71,14 @@ def main():
                   f"{report['compression_steps']} + {report['relax_steps']} | "
                   f"{report['wall_time_s']:.0f} | {rate:.3g} | "
                   f"{max(over['grain'], over['wall'], over['intruder']):.2g} | "
-                  f"{check.message()} |", flush=True)
+                  f"{2 * over['pairs'] / n:.2f} | {check.message()} |", flush=True)
             rows.append(dict(kind="dense", lx=lx, h=h, grains=n, phi=a.phi, mu=a.mu,
                              fraction=a.fraction, report=report, overlaps=over,
                              homogeneity=check.message()))
     out = os.path.join(os.path.dirname(__file__), "results",
-                       f"packing_{datetime.date.today()}{'_dense' if a.dense else ''}.json")
+                       f"packing_{datetime.date.today()}"
+                       + (f"_dense_phi{a.phi}_f{a.fraction}_mu{a.mu}" if a.dense else "")
+                       + ".json")
     with open(out, "w") as fh:
         json.dump(dict(machine=platform.processor() or platform.machine(),
                        cpus=os.cpu_count(), rows=rows), fh, indent=2, default=float)

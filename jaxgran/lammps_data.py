@@ -16,8 +16,11 @@ write ``ρ = 3 ρ_A / (2 d)`` so that LAMMPS's own formula gives the 2D mass ``�
 input deck of :mod:`jaxgran.lammps` still applies ``set type * density/disc ρ_A``. On reading,
 the density column is ignored: masses follow from the diameters and the areal density.
 
-Floats are written as Python's shortest round-trip repr, so a LAMMPS → jaxgran → LAMMPS round
-trip is exact (LAMMPS's ``write_data`` also writes shortest round-trip numbers).
+Floats are written as Python's shortest round-trip repr. LAMMPS's ``write_data`` writes
+positions and velocities that way too, but per-atom scalars (diameter, density) with 16
+significant digits, so a LAMMPS → jaxgran → LAMMPS round trip is exact for files LAMMPS wrote
+(whose diameters already have 16 digits); the density column is recomputed from the diameter
+(`tests/test_packing_lammps.py`).
 """
 
 from __future__ import annotations

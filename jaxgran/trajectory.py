@@ -507,3 +507,23 @@ def columns_by_id(frames: Iterable[Frame], name: str) -> np.ndarray:
         order = np.argsort(f.columns["id"], kind="stable")
         out.append(np.asarray(f.columns[name])[order])
     return np.stack(out)
+
+
+def frame_atoms(frame: Frame) -> AtomData:
+    """The atoms of a dump frame (positions, radii, types, molecule ids, velocities), e.g. to
+    draw it with `plots.draw_packing` or write it as a data file. Needs the columns `id type
+    mol x y radius` (`vx vy omegaz` when present)."""
+    c = frame.columns
+    missing = [k for k in ("id", "type", "mol", "x", "y", "radius") if k not in c]
+    if missing:
+        raise ValueError(f"the frame at step {frame.timestep} lacks the columns {missing}")
+    n = frame.n_atoms
+    zeros = np.zeros(n)
+    velocity = np.column_stack([c.get("vx", zeros), c.get("vy", zeros)]).astype(np.float64)
+    (xlo, xhi), (ylo, yhi) = frame.box[0], frame.box[1]
+    return AtomData(ids=np.asarray(c["id"], np.int64), types=np.asarray(c["type"], np.int64),
+                    molecule=np.asarray(c["mol"], np.int64),
+                    position=np.column_stack([c["x"], c["y"]]).astype(np.float64),
+                    diameter=2.0 * np.asarray(c["radius"], np.float64), velocity=velocity,
+                    omega=np.asarray(c.get("omegaz", zeros), np.float64),
+                    box=(float(xlo), float(xhi), float(ylo), float(yhi)))

@@ -89,6 +89,24 @@ def test_frame_round_trip_is_exact(tmp_path):
         np.testing.assert_array_equal(cols[name][0], c[name].astype(float))
 
 
+def test_any_frame_can_be_drawn(tmp_path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from jaxgran.plots import draw_packing
+
+    frame, state, system, layout, atoms = small_frame()
+    tr.write_frame(tmp_path / "f.atoms", frame)
+    (back,) = tr.read_frames(tmp_path / "f.atoms")
+    drawn = tr.frame_atoms(back)
+    np.testing.assert_array_equal(drawn.ids, atoms.ids)
+    np.testing.assert_array_equal(drawn.types, atoms.types)
+    np.testing.assert_array_equal(drawn.molecule, atoms.molecule)
+    np.testing.assert_allclose(drawn.diameter, atoms.diameter, rtol=1e-15)
+    ax = draw_packing(drawn)
+    assert ax.get_xlim() == pytest.approx((-0.05, 0.05))
+
+
 def test_every_column_is_one_ovito_maps():
     frame = small_frame()[0]
     for name in frame.columns:
