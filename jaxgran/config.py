@@ -62,14 +62,18 @@ def _i(default, low=None, high=None, doc="", **kw):
     return Key(default, "int", low, high, doc=doc, **kw)
 
 
-#: every table and key, with defaults and ranges (SPEC §6 plus the packing protocol's knobs)
+#: every table and key, with defaults and ranges (SPEC §6 plus the packing protocol's knobs).
+#: The defaults are the paper's model (contact law, grains, time step) on a small system that
+#: `jaxgran run` makes and runs in a few minutes on a laptop: about 580 grains (half of them
+#: dumbbells) at phi = 0.8 in a 0.3 m x 0.19 m channel, an intruder of 3 cm moved 5 cm at
+#: 0.25 m/s. It shows the mechanics, not the paper's numbers (SPEC §3: small boxes jam).
 SCHEMA: dict[str, dict[str, Key]] = {
     "system": {
         # random packings of these grains jam near 0.84-0.87: beyond 0.88 compression cannot go
-        "phi": _f(0.82, 0.0, 0.88, low_open=True, doc="area fraction, Eq. (3)"),
+        "phi": _f(0.8, 0.0, 0.88, low_open=True, doc="area fraction, Eq. (3)"),
         "dumbbell_fraction": _f(0.5, 0.0, 1.0, doc="fraction of grains that are dumbbells"),
-        "lx": _f(0.6, 0.0, 100.0, low_open=True, doc="periodic length (m)"),
-        "h": _f(0.3, 0.0, 100.0, low_open=True, doc="walls at y = +-h (m)"),
+        "lx": _f(0.3, 0.0, 100.0, low_open=True, doc="periodic length (m)"),
+        "h": _f(0.1, 0.0, 100.0, low_open=True, doc="walls at y = +-h (m)"),
         "polydispersity": _f(0.1, 0.0, 0.5, doc="diameters uniform in [1-p, 1+p] x nominal"),
         "seed": _i(0, 0, 2**63 - 1, doc="random seed of the packing"),
     },
@@ -88,17 +92,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "mu": _f(0.5, 0.0, 10.0, doc="friction coefficient"),
     },
     "intruder": {
-        "diameter": _f(0.05, 0.0, 10.0, low_open=True, doc="intruder diameter D (m)"),
+        "diameter": _f(0.03, 0.0, 10.0, low_open=True, doc="intruder diameter D (m)"),
         "velocity": Key(0.25, "float|list", 0.0, 100.0, low_open=True,
                         doc="intruder speed V (m/s), or a list of speeds for a scan"),
-        "travel": _f(0.3, 0.0, None, low_open=True, doc="distance the intruder moves (m)"),
+        "travel": _f(0.05, 0.0, None, low_open=True, doc="distance the intruder moves (m)"),
     },
     "run": {
         "dt": _f(2e-6, 0.0, 1e-3, low_open=True, doc="time step (s)"),
         "steps": _i(None, 1, None, optional=True, doc="number of steps (overrides travel)"),
-        "transient": _f(0.0, 0.0, None, doc="travel discarded before averaging (m)"),
+        "transient": _f(0.01, 0.0, None, doc="travel discarded before averaging (m)"),
         "sample_every": _i(100, 1, None, doc="steps between samples"),
         "checkpoint_every": _i(0, 0, None, doc="steps between checkpoints (0: none)"),
+        "max_overlap": _f(0.05, 0.0, 1.0, low_open=True,
+                          doc="largest overlap / smaller radius before the run is stopped"),
         "precision": Key("float64", "str", choices=("float64",), doc="floating point"),
     },
     "packing": {
@@ -201,6 +207,11 @@ def _check_relations(config: dict) -> None:
                           f"grains = {i['diameter'] + 2 * d_max:.4g} m")
     if s["lx"] < 2 * wall:
         raise ConfigError(f"system.lx ({s['lx']} m) must hold at least two wall disks")
+    for table, name in (("run", "checkpoint_every"), ("output", "dump_every")):
+        every = config[table][name]
+        if every % r["sample_every"]:
+            raise ConfigError(f"{table}.{name} ({every}) must be a multiple of "
+                              f"run.sample_every ({r['sample_every']})")
     steps = r.get("steps")
     if steps is not None and steps % r["sample_every"]:
         raise ConfigError(f"run.steps ({steps}) must be a multiple of run.sample_every "

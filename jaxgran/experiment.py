@@ -1,0 +1,492 @@
+"""The drag experiment end to end (SPEC §3, §6): a config in, an output folder out.
+
+    run(config, out_dir)   packing -> state -> segments of `simulate` -> output folder
+    resume(out_dir)        continue an interrupted run from its last checkpoint
+
+The run is cut into **segments** of `run.checkpoint_every` steps (the whole run when 0). Each
+segment is one `simulation.simulate` call and starts from fresh neighbor lists built from the
+state, so a run resumed from the checkpoint written at a segment's end takes exactly the same
+decisions as the uninterrupted run: the same lists, chunks and round-off, hence a
+bit-identical result on the same machine.
+
+Output folder (SPEC §6), every file written whole to a temporary name and renamed, so a kill at
+any moment leaves the previous version intact:
+
+- `config.toml`: the resolved config;
+- `summary.json`: `drag_mean`, `drag_err` (block averaging), `contacts_mean`, `velocity`,
+  `travel`, `steps`, `n_grains`, `wall_time_s`, `particle_steps_per_s`, `code_version`,
+  `seed`, ...;
+- `timeseries.csv`: `step, t, x_intruder, drag, n_contacts, intruder_fx, intruder_fy,
+  intruder_stress` (one row per sample, instantaneous values after that step);
+- `drag.png`: drag against intruder travel;
+- `trajectory.dump`: LAMMPS dump frames every `output.dump_every` steps (OVITO);
+- `checkpoint.npz` + `checkpoint.json`: everything needed to continue.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import config as cfg
+from . import neighbors as nl
+from . import stress as stress_mod
+from .contact import ContactParams
+from .lammps_data import read_data
+from .simulation import SimulationError, simulate
+from .state import State, System, replace
+from .systems import from_atoms
+from .trajectory import TrajectoryWriter, frame_from_state
+
+COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
+           "intruder_stress")
+
+
+class RunError(RuntimeError):
+    """A run stopped by a guard; `summary` holds what was measured until then."""
+
+
+# --------------------------------------------------------------------------------------------
+# from a config to a state
+
+
+def contact_params(config: dict) -> ContactParams:
+    c = config["contact"]
+    return ContactParams(kn=c["kn"], kt=c["kt"], gamma_n=c["gamma_n"], gamma_t=c["gamma_t"],
+                         mu=c["mu"])
+
+
+def velocity_of(config: dict) -> float:
+    v = config["intruder"]["velocity"]
+    if isinstance(v, list):
+        if len(v) != 1:
+            raise cfg.ConfigError(f"intruder.velocity is a list ({v}): a list is a scan "
+                                  "(`jaxgran scan`); `jaxgran run` takes one velocity")
+        v = v[0]
+    return float(v)
+
+
+def step_count(config: dict) -> int:
+    """`run.steps`, or the steps for `intruder.travel` at the intruder's speed, rounded up to
+    a multiple of `run.sample_every`."""
+    r = config["run"]
+    if r.get("steps") is not None:
+        return int(r["steps"])
+    steps = math.ceil(config["intruder"]["travel"] / (velocity_of(config) * r["dt"]) - 1e-9)
+    return int(math.ceil(steps / r["sample_every"]) * r["sample_every"])
+
+
+def initial_atoms(config: dict, progress=None):
+    """The atoms a config starts from: `packing.file`, or the packing it asks for."""
+    path = config["packing"]["file"]
+    if path:
+        return read_data(path), dict(source=str(path))
+    from .packing import make_packing
+
+    atoms, record = make_packing(config, progress=progress)
+    return atoms, dict(source="store" if record.get("from_store") else "generated",
+                       seed=record.get("seed"), phi=record.get("phi"),
+                       homogeneity=record.get("homogeneity", {}).get("message"))
+
+
+# --------------------------------------------------------------------------------------------
+# guards
+
+
+def collision_time(system: System, params: ContactParams, speed: float) -> float:
+    """Duration of a head-on Hertz collision of the two smallest grains at relative speed
+    `speed` (undamped): `m xi'' = -k xi^(3/2)`, `k = kn sqrt(R_eff)`, gives
+    `t_c = 3.2145 (m_eff / k)^(2/5) speed^(-1/5)`."""
+    r = np.asarray(system.radius[: system.n_mobile])
+    m = np.asarray(system.contact_mass[: system.n_mobile])
+    if r.size == 0:
+        return math.inf
+    k = int(np.argmin(r))
+    r_eff, m_eff = r[k] / 2, m[k] / 2
+    stiffness = float(params.kn) * math.sqrt(r_eff)
+    return 3.2145 * (m_eff / stiffness) ** 0.4 * max(speed, 1e-3) ** -0.2
+
+
+def check_time_step(system: System, params: ContactParams, dt: float, speed: float) -> str:
+    """Refuse a time step above a fifth of the shortest collision, warn above a twentieth.
+
+    **Returns:** a warning (or ""). **Raises:** `cfg.ConfigError`.
+    """
+    t_c = collision_time(system, params, 2 * speed)
+    if dt > t_c / 5:
+        raise cfg.ConfigError(
+            f"run.dt = {dt:g} s is too large for the contact stiffness: a collision of the "
+            f"smallest grains at {2 * speed:g} m/s lasts {t_c:.3g} s; run.dt must be below "
+            f"{t_c / 5:.3g} s (a fifth of it; 1/20 or less is accurate)")
+    if dt > t_c / 20:
+        return (f"warning: run.dt = {dt:g} s resolves the shortest collision ({t_c:.3g} s) "
+                f"with only {t_c / dt:.0f} steps; 20 or more are advised")
+    return ""
+
+
+def _largest_overlap(state: State, system: System, lists, params) -> jax.Array:
+    p = state.particles.position
+    n = p.shape[0]
+    pi, pj = jnp.minimum(lists.pair_i, n - 1), jnp.minimum(lists.pair_j, n - 1)
+    dx, dy = nl.minimum_image(p[pi, 0] - p[pj, 0], p[pi, 1] - p[pj, 1], system)
+    xi = lists.radius_i + lists.radius_j - jnp.sqrt(dx * dx + dy * dy)
+    rel = jnp.where(lists.candidate, xi / jnp.minimum(lists.radius_i, lists.radius_j), 0.0)
+    worst = jnp.max(rel, initial=0.0)
+    if system.has_intruder:
+        k = jnp.minimum(lists.intruder_neighbors, system.n_mobile - 1)
+        dx, dy = nl.minimum_image(p[k, 0] - state.intruder.position[0],
+                                  p[k, 1] - state.intruder.position[1], system)
+        r = system.radius[k]
+        xi = r + system.intruder_radius - jnp.sqrt(dx * dx + dy * dy)
+        worst = jnp.maximum(worst, jnp.max(jnp.where(lists.intruder_candidate, xi / r, 0.0),
+                                           initial=0.0))
+    return worst
+
+
+@functools.cache
+def observer(dt: float):
+    """The extra sampled observables of a run (one function per `dt`, so compiled chunks are
+    reused): the intruder's scalar stress (SPEC §4, positive in compression) and the largest
+    overlap over the smaller radius (for the overlap guard)."""
+
+    def observe(state, system, lists, params):
+        tensor = stress_mod.per_particle_stress(state, system, lists, params, dt)["intruder"]
+        return dict(intruder_stress=stress_mod.pressure_like(tensor),
+                    max_overlap=_largest_overlap(state, system, lists, params))
+
+    return observe
+
+
+# --------------------------------------------------------------------------------------------
+# files
+
+
+def _atomic_write(path: Path, text: str | bytes) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        fh.write(text.encode() if isinstance(text, str) else text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, path)
+
+
+def write_timeseries(path: Path, samples: dict) -> None:
+    rows = [",".join(COLUMNS)]
+    n = len(samples.get("step", []))
+    cols = [np.asarray(samples[c]) for c in COLUMNS]
+    for k in range(n):
+        rows.append(",".join(repr(int(c[k])) if c.dtype.kind in "iu" else repr(float(c[k]))
+                             for c in cols))
+    _atomic_write(path, "\n".join(rows) + "\n")
+
+
+def read_timeseries(path: Path) -> dict:
+    data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding=None)
+    data = np.atleast_1d(data)
+    return {name: np.asarray(data[name]) for name in data.dtype.names}
+
+
+def block_error(x, n_blocks: int = 10) -> float:
+    """Standard error of the mean of a correlated series by block averaging (`n_blocks`
+    contiguous blocks; NaN with fewer than 2 blocks)."""
+    x = np.asarray(x, float)
+    if len(x) < 2 * n_blocks:
+        n_blocks = max(1, len(x) // 2)
+    blocks = [b for b in np.array_split(x, n_blocks) if len(b)]
+    if len(blocks) < 2:
+        return float("nan")
+    means = np.array([b.mean() for b in blocks])
+    return float(means.std(ddof=1) / np.sqrt(len(means)))
+
+
+def _leaves(state: State):
+    return jax.tree_util.tree_flatten(state)
+
+
+def save_checkpoint(folder: Path, state: State, lists, info: dict) -> None:
+    """Everything needed to continue: every leaf of the state and of the neighbor lists (with
+    jax-md's static sizes), and the run's bookkeeping `info`."""
+    arrays = {f"state{k}": np.asarray(v) for k, v in enumerate(jax.tree_util.tree_leaves(state))}
+    arrays.update({f"lists{k}": np.asarray(v)
+                   for k, v in enumerate(jax.tree_util.tree_leaves(lists))})
+    j = lists.jaxmd
+    info = dict(info, jaxmd=dict(cell_list_capacity=j.cell_list_capacity,
+                                 max_occupancy=j.max_occupancy, cell_size=j.cell_size))
+    tmp = folder / "checkpoint.npz.tmp"
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+        fh.flush()
+        os.fsync(fh.fileno())
+    os.replace(tmp, folder / "checkpoint.npz")
+    _atomic_write(folder / "checkpoint.json", json.dumps(info, indent=2))
+
+
+def load_checkpoint(folder: Path, template: State, system: System):
+    """The state and lists saved by `save_checkpoint`, exactly.
+
+    The lists' structure (jax-md's functions) comes from a fresh allocation at the saved state
+    with the saved skin; its static sizes and every array are then those saved.
+
+    **Returns:** `(state, lists, info)`.
+    """
+    info = json.loads((folder / "checkpoint.json").read_text())
+    with np.load(folder / "checkpoint.npz") as data:
+        state_def = jax.tree_util.tree_structure(template)
+        state = jax.tree_util.tree_unflatten(
+            state_def, [jnp.asarray(data[f"state{k}"]) for k in range(state_def.num_leaves)])
+        fresh = nl.allocate(state, system, info["skin"])
+        jaxmd = dataclasses.replace(fresh.jaxmd, **info["jaxmd"])
+        lists_def = jax.tree_util.tree_structure(replace(fresh, jaxmd=jaxmd))
+        lists = jax.tree_util.tree_unflatten(
+            lists_def, [jnp.asarray(data[f"lists{k}"]) for k in range(lists_def.num_leaves)])
+    return state, lists, info
+
+
+# --------------------------------------------------------------------------------------------
+# the run
+
+
+@dataclasses.dataclass
+class Progress:
+    """Prints percent, steps per second, time left and the current drag, about every
+    `every_s` seconds (printing is host-side, between chunks: it does not slow the run)."""
+
+    total: int
+    quiet: bool = False
+    every_s: float = 5.0
+    start_step: int = 0
+
+    def __post_init__(self):
+        self.t0 = time.perf_counter()
+        self.last = -math.inf
+
+    def __call__(self, done: int, drag: float):
+        now = time.perf_counter()
+        if self.quiet or (now - self.last < self.every_s and done < self.total):
+            return
+        self.last = now
+        rate = (done - self.start_step) / max(now - self.t0, 1e-9)
+        left = (self.total - done) / rate if rate > 0 else math.inf
+        print(f"  {100 * done / self.total:5.1f}%  step {done}/{self.total}  "
+              f"{rate:8.0f} steps/s  {left:7.0f} s left  drag {drag:+.4g} N", flush=True)
+
+
+def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_s: float,
+              extra: dict) -> dict:
+    """`summary.json` of SPEC §6 from the samples so far."""
+    transient = config["run"]["transient"]
+    x = np.asarray(samples.get("x_intruder", []))
+    keep = x >= transient if len(x) else np.zeros(0, bool)
+    drag = np.asarray(samples.get("drag", []))[keep]
+    contacts = np.asarray(samples.get("n_contacts", []))[keep]
+    v = velocity_of(config)
+    done = int(samples["step"][-1]) if len(x) else 0
+    return dict(
+        drag_mean=float(drag.mean()) if len(drag) else float("nan"),
+        drag_err=block_error(drag) if len(drag) else float("nan"),
+        contacts_mean=float(contacts.mean()) if len(contacts) else float("nan"),
+        velocity=v,
+        travel=v * done * config["run"]["dt"],
+        steps=done,
+        steps_requested=steps,
+        n_grains=n_grains,
+        samples_averaged=int(len(drag)),
+        wall_time_s=wall_time_s,
+        particle_steps_per_s=n_grains * done / wall_time_s if wall_time_s > 0 else 0.0,
+        seed=config["system"]["seed"],
+        code_version=_version(),
+        **extra,
+    )
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return f"jaxgran {version('jaxgran')}"
+    except PackageNotFoundError:
+        return "jaxgran (not installed)"
+
+
+def _grains(system: System) -> int:
+    return system.n_disks + system.n_bodies
+
+
+def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(samples["x_intruder"], samples["drag"], lw=0.6)
+    ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
+    ax.set_xlabel("intruder travel x (m)")
+    ax.set_ylabel("drag F_D (N)")
+    ax.set_title(f"V = {velocity_of(config):g} m/s, mu = {config['contact']['mu']:g}, "
+                 f"phi = {config['system']['phi']:g}")
+    fig.tight_layout()
+    tmp = folder / "drag.png.tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, folder / "drag.png")
+
+
+def _concat(a: dict, b: dict) -> dict:
+    if not a:
+        return {k: np.asarray(v) for k, v in b.items()}
+    return {k: np.concatenate([a[k], np.asarray(b[k])]) for k in a}
+
+
+def prepare_run(config: dict, progress=None):
+    """Atoms, system, initial state, layout and contact parameters of a config, and the
+    time-step check (before anything compiles)."""
+    atoms, source = initial_atoms(config, progress)
+    v = velocity_of(config)
+    system, state, layout = from_atoms(atoms, config["grains"]["areal_density"],
+                                       config["grains"]["inertia"], intruder_velocity=v)
+    params = contact_params(config)
+    warning = check_time_step(system, params, config["run"]["dt"], v)
+    return atoms, system, state, layout, params, source, warning
+
+
+def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
+        _resume: bool = False) -> dict:
+    """Run the drag experiment of a resolved config into `out_dir` (default `output.dir`).
+
+    **Returns:** the summary (also written to `summary.json`). **Raises:** `RunError` when a
+    guard stops the run (NaN, overlaps beyond `run.max_overlap` of a radius); the folder then
+    holds everything measured until then.
+    """
+    folder = Path(out_dir or config["output"]["dir"])
+    folder.mkdir(parents=True, exist_ok=True)
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    atoms, system, state, layout, params, source, warning = prepare_run(config, say)
+    if warning:
+        say(warning)
+    dt = config["run"]["dt"]
+    sample_every = config["run"]["sample_every"]
+    steps = step_count(config)
+    dump_every = config["output"]["dump_every"]
+    samples, done, wall = {}, 0, 0.0
+    lists = None
+    if _resume and (folder / "checkpoint.json").exists():
+        state, lists, info = load_checkpoint(folder, state, system)
+        done, wall = info["steps_done"], info["wall_time_s"]
+        samples = read_timeseries(folder / "timeseries.csv")
+        samples = {k: v[samples["step"] <= done] for k, v in samples.items()}
+        say(f"resuming at step {done} of {steps}")
+    else:
+        cfg.save(config, folder / "config.toml")
+        for stale in ("checkpoint.json", "checkpoint.npz", "trajectory.dump", "summary.json"):
+            (folder / stale).unlink(missing_ok=True)
+    n_grains = _grains(system)
+    say(f"jaxgran: {n_grains} grains ({system.n_bodies} dumbbells) from {source['source']}, "
+        f"intruder D = {config['intruder']['diameter']} m at V = {velocity_of(config)} m/s, "
+        f"{steps} steps of {dt} s -> {folder}")
+    writer = None
+    if dump_every:
+        writer = TrajectoryWriter(folder / "trajectory.dump", append=True, after_step=done)
+        if done == 0:
+            writer.write(frame_from_state(state, system, layout, atoms=atoms, time=0.0))
+    extra = dict(source=source)
+    progress = Progress(steps, quiet, start_step=done)
+    observe = observer(dt)
+    boundaries = _boundaries(steps, config)
+    try:
+        while done < steps:
+            n = int(boundaries[np.searchsorted(boundaries, done, side="right")]) - done
+            t0 = time.perf_counter()
+            try:
+                state, lists, new, info = simulate(
+                    state, system, params, dt, n, sample_every=sample_every, lists=lists,
+                    setup=done == 0, observe=observe,
+                    progress=lambda d, total, pieces, base=done: progress(
+                        base + d, float(pieces[-1]["drag"][-1])))
+            except SimulationError as err:
+                if err.samples:
+                    samples = _concat(samples, _columns(err.samples))
+                raise RunError(f"the run stopped: {err}") from err
+            wall += time.perf_counter() - t0
+            samples = _concat(samples, _columns(new))
+            done += n
+            _check_overlap(config, new, samples)
+            if writer is not None and (done % dump_every == 0 or done == steps):
+                writer.write(frame_from_state(state, system, layout, lists=lists, params=params,
+                                              dt=dt, atoms=atoms, time=done * dt))
+            write_timeseries(folder / "timeseries.csv", samples)
+            checkpoint_every = config["run"]["checkpoint_every"]
+            if done < steps and checkpoint_every and done % checkpoint_every == 0:
+                save_checkpoint(folder, state, lists,
+                                dict(steps_done=done, wall_time_s=wall, skin=info.skin))
+    except RunError as err:
+        summary = summarize(config, samples, n_grains, steps, wall, dict(extra, error=str(err)))
+        if samples:
+            write_timeseries(folder / "timeseries.csv", samples)
+        _atomic_write(folder / "summary.json", json.dumps(summary, indent=2))
+        err.summary = summary
+        raise
+    finally:
+        if writer is not None:
+            writer.close()
+    summary = summarize(config, samples, n_grains, steps, wall, extra)
+    _atomic_write(folder / "summary.json", json.dumps(summary, indent=2))
+    _plot_drag(folder, samples, config)
+    return summary
+
+
+def _boundaries(steps: int, config: dict) -> np.ndarray:
+    """Segment ends: every multiple of `run.checkpoint_every` and of `output.dump_every`, and
+    the last step. A function of the config only, so a resumed run cuts the same segments."""
+    ends = {steps}
+    for every in (config["run"]["checkpoint_every"], config["output"]["dump_every"]):
+        if every:
+            ends.update(range(every, steps, every))
+    return np.array(sorted(ends))
+
+
+def _columns(samples: dict) -> dict:
+    return {k: np.asarray(samples[k]) for k in COLUMNS + ("max_overlap",) if k in samples}
+
+
+def _check_overlap(config: dict, new: dict, samples: dict) -> None:
+    limit = config["run"]["max_overlap"]
+    worst = np.asarray(new["max_overlap"])
+    bad = np.flatnonzero(worst > limit)
+    if len(bad):
+        k = bad[0]
+        raise RunError(f"overlap of {worst[k]:.3g} of a grain's radius at step "
+                       f"{int(new['step'][k])} (run.max_overlap = {limit}): the grains are "
+                       "pushed harder than the contact stiffness can hold at this time step "
+                       "or speed")
+
+
+def _default_skin(system: System) -> float:
+    return 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile])))
+
+
+def resume(out_dir: str | Path, quiet: bool = False) -> dict:
+    """Continue the run in `out_dir` from its last checkpoint (its own `config.toml`)."""
+    folder = Path(out_dir)
+    if not (folder / "config.toml").exists():
+        raise cfg.ConfigError(f"{folder} holds no run (no config.toml)")
+    config = cfg.load(folder / "config.toml")
+    if (folder / "summary.json").exists() and not (folder / "checkpoint.json").exists():
+        summary = json.loads((folder / "summary.json").read_text())
+        if "error" not in summary:
+            return summary  # already finished
+    return run(config, folder, quiet=quiet, _resume=True)
+
+
+__all__ = ["RunError", "collision_time", "check_time_step", "prepare_run", "resume", "run",
+           "step_count", "summarize"]
+

@@ -1,0 +1,136 @@
+"""The drag experiment end to end (the pipeline issue): output folder, guards, and a killed
+and resumed run that matches an uninterrupted one exactly."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from jaxgran import config as cfg
+from jaxgran import experiment
+from jaxgran.lammps_data import write_data
+from jaxgran.packing import random_insertion
+
+SMALL = ["system.lx=0.2", "system.h=0.08", "intruder.diameter=0.03", "intruder.velocity=0.5",
+         "run.sample_every=100", "run.transient=0", "packing.store=none"]
+
+
+@pytest.fixture(scope="module")
+def packing_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("packing") / "loose.data"
+    write_data(path, random_insertion(0.2, 0.08, 0.45, 0.5, intruder_diameter=0.03, seed=3))
+    return path
+
+
+def small_config(packing_file, *more):
+    return cfg.load(overrides=SMALL + [f'packing.file="{packing_file}"', *more])
+
+
+def test_output_folder_has_the_contract_files(packing_file, tmp_path):
+    config = small_config(packing_file, "run.steps=1000", "output.dump_every=500")
+    summary = experiment.run(config, tmp_path, quiet=True)
+    for name in ("config.toml", "summary.json", "timeseries.csv", "drag.png",
+                 "trajectory.dump"):
+        assert (tmp_path / name).exists(), name
+    on_disk = json.loads((tmp_path / "summary.json").read_text())
+    for key in ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
+                "n_grains", "wall_time_s", "particle_steps_per_s"):
+        assert key in on_disk
+    assert on_disk["steps"] == 1000 and on_disk["travel"] == pytest.approx(0.5 * 1000 * 2e-6)
+    assert summary["drag_mean"] == on_disk["drag_mean"]
+    series = np.genfromtxt(tmp_path / "timeseries.csv", delimiter=",", names=True)
+    assert series.dtype.names[:5] == ("step", "t", "x_intruder", "drag", "n_contacts")
+    np.testing.assert_array_equal(series["step"], np.arange(100, 1001, 100))
+    assert series["drag"].mean() == pytest.approx(summary["drag_mean"], rel=1e-12)
+    assert cfg.load(tmp_path / "config.toml") == config
+    from jaxgran.trajectory import read_frames
+
+    frames = read_frames(tmp_path / "trajectory.dump")
+    assert [f.timestep for f in frames] == [0, 500, 1000]
+
+
+def test_time_step_too_large_for_the_contact_is_refused(packing_file, tmp_path):
+    config = small_config(packing_file, "run.dt=1e-4", "run.steps=100")
+    with pytest.raises(cfg.ConfigError, match=r"run\.dt = 0\.0001 s is too large .* must be "
+                                              r"below"):
+        experiment.run(config, tmp_path, quiet=True)
+
+
+def test_overlap_guard_stops_and_keeps_the_measurements(packing_file, tmp_path):
+    config = small_config(packing_file, "run.steps=2000", "run.max_overlap=1e-6")
+    with pytest.raises(experiment.RunError, match=r"overlap of .* at step \d+ "
+                                                  r"\(run\.max_overlap = 1e-06\)"):
+        experiment.run(config, tmp_path, quiet=True)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert "error" in summary and summary["steps"] > 0
+    assert (tmp_path / "timeseries.csv").exists()
+
+
+def test_nan_stops_the_run_with_where_and_why(packing_file, tmp_path, monkeypatch):
+    # data files with NaN are refused on reading; a NaN born in the run is put in by hand
+    from jaxgran.state import replace
+
+    real = experiment.prepare_run
+
+    def poisoned(config, progress=None):
+        atoms, system, state, layout, params, source, warning = real(config, progress)
+        p = state.particles
+        p = replace(p, velocity=p.velocity.at[0, 0].set(np.nan))
+        return atoms, system, replace(state, particles=p), layout, params, source, warning
+
+    monkeypatch.setattr(experiment, "prepare_run", poisoned)
+    config = small_config(packing_file, "run.steps=400")
+    with pytest.raises(experiment.RunError, match=r"non-finite positions between steps 0 and "
+                                                  r"\d+ \(particle rows \[0"):
+        experiment.run(config, tmp_path, quiet=True)
+    assert "error" in json.loads((tmp_path / "summary.json").read_text())
+
+
+def test_a_velocity_list_is_a_scan_not_a_run():
+    config = cfg.load(overrides=["intruder.velocity=[0.1, 0.2]"])
+    with pytest.raises(cfg.ConfigError, match=r"jaxgran scan"):
+        experiment.step_count(config)
+
+
+def jaxgran(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "jaxgran.cli", *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_path):
+    sets = []
+    for o in SMALL + [f'packing.file="{packing_file}"', "run.steps=4000",
+                      "run.checkpoint_every=1000", "output.dump_every=1000"]:
+        sets += ["--set", o]
+    whole, broken = tmp_path / "whole", tmp_path / "broken"
+    reference = jaxgran("run", "--out", str(whole), "--quiet", *sets)
+    victim = jaxgran("run", "--out", str(broken), "--quiet", *sets)
+    deadline = time.time() + 300
+    while not (broken / "checkpoint.json").exists():
+        assert victim.poll() is None, victim.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait()
+    assert not (broken / "summary.json").exists()  # it really was interrupted
+    resumed = jaxgran("resume", str(broken), "--quiet")
+    assert resumed.wait(timeout=300) == 0, resumed.communicate()
+    assert reference.wait(timeout=300) == 0, reference.communicate()
+    # bit-identical: the same text, number for number
+    assert (broken / "timeseries.csv").read_text() == (whole / "timeseries.csv").read_text()
+    a = json.loads((whole / "summary.json").read_text())
+    b = json.loads((broken / "summary.json").read_text())
+    assert a["drag_mean"] == b["drag_mean"] and a["contacts_mean"] == b["contacts_mean"]
+    from jaxgran.trajectory import read_frames
+
+    frames_a, frames_b = read_frames(whole / "trajectory.dump"), read_frames(
+        broken / "trajectory.dump")
+    assert [f.timestep for f in frames_b] == [0, 1000, 2000, 3000, 4000]
+    for fa, fb in zip(frames_a, frames_b, strict=True):
+        for name in fa.columns:
+            np.testing.assert_array_equal(fa.columns[name], fb.columns[name])
