@@ -240,6 +240,9 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
 
     skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile])))
     lists, state, _ = prepare(state, system, skin)
+    stuck = 0
+    grain_area = float(np.sum(np.pi * np.asarray(system.radius[: system.n_mobile]) ** 2))
+    intruder_area = float(np.pi * system.intruder_radius**2)
     state = _evaluate(state, system, lists, params, dt, False)  # forces before the first step
     chunk = protocol.stage_steps
     per_step = math.exp(-protocol.strain_rate * dt)
@@ -249,6 +252,19 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         overlap, energy = (float(v) for v in _status(state, system, lists))
         ready = (overlap <= protocol.overlap_limit
                  and energy <= protocol.stage_ke_per_grain * n_grains)
+        # at rest and still overlapped: a jammed (frictional) packing that holds its stress;
+        # waiting cannot help
+        stuck = stuck + 1 if (not ready and energy <= 1e-6 * protocol.stage_ke_per_grain
+                              * n_grains) else 0
+        if stuck >= 20:
+            phi_now = grain_area / (system.lx * 2 * half_gap - intruder_area)
+            raise PackingError(
+                f"the packing jammed at phi = {phi_now:.4f} (walls at "
+                f"+-{half_gap + 0.5 * w:.4g} m, target +-{h} m): it is at rest with overlaps "
+                f"of {overlap:.3g} of a radius, above packing.overlap_limit = "
+                f"{protocol.overlap_limit}, and friction (packing.mu = {protocol.mu}) holds "
+                "them; compress frictionless (packing.mu = 0) or ask for a lower phi",
+                atoms=packing_atoms(state, system, layout, atoms, half_gap + 0.5 * w))
         # pause the compression while the packing is too agitated or overlapped
         factor = max(per_step, (target / half_gap) ** (1.0 / chunk)) if ready else 1.0
         saved_state, saved_lists = state, lists

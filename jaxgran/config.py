@@ -64,13 +64,15 @@ def _i(default, low=None, high=None, doc="", **kw):
 
 #: every table and key, with defaults and ranges (SPEC §6 plus the packing protocol's knobs).
 #: The defaults are the paper's model (contact law, grains, time step) on a small system that
-#: `jaxgran run` makes and runs in a few minutes on a laptop: about 580 grains (half of them
-#: dumbbells) at phi = 0.8 in a 0.3 m x 0.19 m channel, an intruder of 3 cm moved 5 cm at
-#: 0.25 m/s. It shows the mechanics, not the paper's numbers (SPEC §3: small boxes jam).
+#: `jaxgran run` makes and runs in a few minutes on a laptop: about 555 grains (half of them
+#: dumbbells) at phi = 0.77 in a 0.3 m x 0.19 m channel, an intruder of 3 cm moved 5 cm at
+#: 0.25 m/s (1.2 +- 0.2 N of drag, 1.6 grains touching it). It shows the mechanics, not the
+#: paper's numbers (SPEC §3): at phi = 0.8 this box jams (a plug spans intruder and walls and
+#: the run stops on the overlap guard), at 0.7 the intruder is mostly free.
 SCHEMA: dict[str, dict[str, Key]] = {
     "system": {
         # random packings of these grains jam near 0.84-0.87: beyond 0.88 compression cannot go
-        "phi": _f(0.8, 0.0, 0.88, low_open=True, doc="area fraction, Eq. (3)"),
+        "phi": _f(0.77, 0.0, 0.88, low_open=True, doc="area fraction, Eq. (3)"),
         "dumbbell_fraction": _f(0.5, 0.0, 1.0, doc="fraction of grains that are dumbbells"),
         "lx": _f(0.3, 0.0, 100.0, low_open=True, doc="periodic length (m)"),
         "h": _f(0.1, 0.0, 100.0, low_open=True, doc="walls at y = +-h (m)"),

@@ -17,7 +17,8 @@ any moment leaves the previous version intact:
   `travel`, `steps`, `n_grains`, `wall_time_s`, `particle_steps_per_s`, `code_version`,
   `seed`, ...;
 - `timeseries.csv`: `step, t, x_intruder, drag, n_contacts, intruder_fx, intruder_fy,
-  intruder_stress` (one row per sample, instantaneous values after that step);
+  intruder_stress, max_overlap` (one row per sample, instantaneous values after that step;
+  `max_overlap` is the largest overlap over the smaller radius of any pair);
 - `drag.png`: drag against intruder travel;
 - `trajectory.dump`: LAMMPS dump frames every `output.dump_every` steps (OVITO);
 - `checkpoint.npz` + `checkpoint.json`: everything needed to continue.
@@ -48,7 +49,7 @@ from .systems import from_atoms
 from .trajectory import TrajectoryWriter, frame_from_state
 
 COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
-           "intruder_stress")
+           "intruder_stress", "max_overlap")
 
 
 class RunError(RuntimeError):
@@ -300,6 +301,7 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
         steps_requested=steps,
         n_grains=n_grains,
         samples_averaged=int(len(drag)),
+        max_overlap=float(np.max(samples["max_overlap"])) if len(x) else 0.0,
         wall_time_s=wall_time_s,
         particle_steps_per_s=n_grains * done / wall_time_s if wall_time_s > 0 else 0.0,
         seed=config["system"]["seed"],
@@ -455,7 +457,7 @@ def _boundaries(steps: int, config: dict) -> np.ndarray:
 
 
 def _columns(samples: dict) -> dict:
-    return {k: np.asarray(samples[k]) for k in COLUMNS + ("max_overlap",) if k in samples}
+    return {k: np.asarray(samples[k]) for k in COLUMNS if k in samples}
 
 
 def _check_overlap(config: dict, new: dict, samples: dict) -> None:

@@ -54,5 +54,5 @@ def test_help_lists_the_config_keys(capsys):
         cli.main(["run", "--help"])
     assert exit_.value.code == 0
     text = capsys.readouterr().out
-    for line in ("[system]", "  phi = 0.8", "[packing]", "  file = ''", "  checkpoint_every"):
+    for line in ("[system]", "  phi = 0.77", "[packing]", "  file = ''", "  checkpoint_every"):
         assert line in text

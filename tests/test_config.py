@@ -76,3 +76,13 @@ def test_describe_lists_every_key():
         assert f"[{table}]" in text
         for name in keys:
             assert f"  {name} = " in text
+
+
+def test_every_preset_in_configs_loads():
+    from pathlib import Path
+
+    presets = sorted((Path(__file__).parent.parent / "configs").glob("*.toml"))
+    assert presets
+    for path in presets:
+        cfg.load(path)
+    assert cfg.load(presets[[p.name for p in presets].index("default.toml")]) == cfg.load()
