@@ -2,6 +2,7 @@
 
     jaxgran run [CONFIG] [--set table.key=value ...] [--out DIR] [--quiet]
     jaxgran resume DIR [--quiet]
+    jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
 """
 
@@ -102,6 +103,8 @@ def main(argv=None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     _config_arguments(p)
     p.add_argument("--out", help="output folder (default: output.dir)")
+    p = sub.add_parser("plot", help="make the figures of an existing output folder")
+    p.add_argument("dir", help="the run's output folder")
     p = sub.add_parser("resume", help="continue an interrupted run in its own folder")
     p.add_argument("dir", help="the run's output folder")
     p.add_argument("--quiet", action="store_true", help="print only the result")
@@ -119,6 +122,15 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.command == "resume":
         return resume(args)
+    if args.command == "plot":
+        from .experiment import plot
+
+        try:
+            for path in plot(args.dir):
+                print(path)
+        except ConfigError as err:
+            parser.error(str(err))
+        return 0
     # configs are validated here, before anything is built or compiled
     try:
         config = load_config(args.config, args.set)

@@ -323,6 +323,30 @@ def _grains(system: System) -> int:
     return system.n_disks + system.n_bodies
 
 
+def plot(out_dir: str | Path) -> list[Path]:
+    """Figures of an existing output folder: `drag.png` from `timeseries.csv`, and pictures of
+    the first and last trajectory frames (`packing_first.png`, `packing_last.png`) when the run
+    wrote any. **Returns:** the files written."""
+    folder = Path(out_dir)
+    if not (folder / "timeseries.csv").exists():
+        raise cfg.ConfigError(f"{folder} holds no run output (no timeseries.csv)")
+    config = cfg.load(folder / "config.toml")
+    written = []
+    _plot_drag(folder, read_timeseries(folder / "timeseries.csv"), config)
+    written.append(folder / "drag.png")
+    if (folder / "trajectory.dump").exists():
+        from .plots import save_packing_figure
+        from .trajectory import frame_atoms, read_frames
+
+        frames = read_frames(folder / "trajectory.dump")
+        for name, frame in (("first", frames[0]), ("last", frames[-1])):
+            path = folder / f"packing_{name}.png"
+            save_packing_figure(frame_atoms(frame), path,
+                                title=f"step {frame.timestep}, t = {frame.time or 0:.4g} s")
+            written.append(path)
+    return written
+
+
 def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
     import matplotlib
 
@@ -489,6 +513,7 @@ def resume(out_dir: str | Path, quiet: bool = False) -> dict:
     return run(config, folder, quiet=quiet, _resume=True)
 
 
-__all__ = ["RunError", "collision_time", "check_time_step", "prepare_run", "resume", "run",
+__all__ = ["RunError", "collision_time", "check_time_step", "plot", "prepare_run", "resume",
+           "run",
            "step_count", "summarize"]
 

@@ -52,6 +52,11 @@ def test_output_folder_has_the_contract_files(packing_file, tmp_path):
 
     frames = read_frames(tmp_path / "trajectory.dump")
     assert [f.timestep for f in frames] == [0, 500, 1000]
+    # `jaxgran plot DIR` remakes the figures of the folder
+    (tmp_path / "drag.png").unlink()
+    written = experiment.plot(tmp_path)
+    assert [p.name for p in written] == ["drag.png", "packing_first.png", "packing_last.png"]
+    assert all(p.stat().st_size > 10_000 for p in written)
 
 
 def test_time_step_too_large_for_the_contact_is_refused(packing_file, tmp_path):
