@@ -31,6 +31,7 @@ def _print_summary(summary: dict) -> None:
 
 
 def run(config: dict, args) -> int:
+    from .compression import PackingError
     from .experiment import RunError
     from .experiment import run as run_experiment
 
@@ -40,6 +41,9 @@ def run(config: dict, args) -> int:
         print(f"jaxgran run: {err}\n(what was measured until then is in "
               f"{args.out or config['output']['dir']})", file=sys.stderr)
         return 1
+    except (ConfigError, PackingError) as err:
+        print(f"jaxgran run: {err}", file=sys.stderr)
+        return 2
     _print_summary(summary)
     return 0
 
@@ -50,7 +54,7 @@ def resume(args) -> int:
 
     try:
         summary = resume_experiment(args.dir, quiet=args.quiet)
-    except RunError as err:
+    except (RunError, ConfigError) as err:
         print(f"jaxgran resume: {err}", file=sys.stderr)
         return 1
     _print_summary(summary)
@@ -135,9 +139,9 @@ def main(argv=None) -> int:
     try:
         config = load_config(args.config, args.set)
         if args.command == "run":
-            from .experiment import step_count
+            from .experiment import check_config
 
-            step_count(config)  # a velocity list is refused here
+            check_config(config)  # a velocity list, a time step too large: refused here
     except ConfigError as err:
         parser.error(str(err))
     if args.command == "pack":

@@ -223,10 +223,13 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     lists, rebuilds, steps, stage = None, 0, 0, 0
     overlap, energy = 0.0, 0.0
 
-    def advance(state, lists, n_steps):
+    # relaxation chunks hold a whole number of samples
+    relax_chunk = max(1, round(protocol.relax_chunk / protocol.stage_steps)) * protocol.stage_steps
+
+    def advance(state, lists, n_steps, setup):
         state, lists, samples, info = simulate(
             state, system, params, dt, n_steps, sample_every=protocol.stage_steps,
-            lists=lists, setup=True, observe=_largest_overlap)
+            lists=lists, setup=setup, observe=_largest_overlap)
         return (state, lists, info.rebuilds, float(samples["max_overlap"][-1]),
                 float(samples["kinetic_energy"][-1]))
 
@@ -262,8 +265,10 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
                 f"the packing jammed at phi = {phi_now:.4f} (walls at "
                 f"+-{half_gap + 0.5 * w:.4g} m, target +-{h} m): it is at rest with overlaps "
                 f"of {overlap:.3g} of a radius, above packing.overlap_limit = "
-                f"{protocol.overlap_limit}, and friction (packing.mu = {protocol.mu}) holds "
-                "them; compress frictionless (packing.mu = 0) or ask for a lower phi",
+                f"{protocol.overlap_limit}" + (
+                    f", and friction (packing.mu = {protocol.mu}) holds them; compress "
+                    "frictionless (packing.mu = 0) or ask for a lower phi" if protocol.mu > 0
+                    else ": the target phi is beyond jamming for this mixture"),
                 atoms=packing_atoms(state, system, layout, atoms, half_gap + 0.5 * w))
         # pause the compression while the packing is too agitated or overlapped
         factor = max(per_step, (target / half_gap) ** (1.0 / chunk)) if ready else 1.0
@@ -289,13 +294,16 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     state = _place_walls(state, system, h)  # exactly at +-h (the scalings leave round-off)
     compression_steps = steps
     threshold = protocol.ke_per_grain * n_grains
+    overlap, energy = (float(v) for v in _status(state, system, lists))
+    first = True
     while energy >= threshold:
         if steps >= protocol.max_steps:
             give_up(f"relaxation did not bring the kinetic energy below {threshold:.3g} J "
                     f"(packing.ke_per_grain = {protocol.ke_per_grain:g} J x {n_grains} grains)")
-        state, lists, n_builds, overlap, energy = advance(state, lists, protocol.relax_chunk)
+        state, lists, n_builds, overlap, energy = advance(state, lists, relax_chunk, first)
+        first = False
         rebuilds += n_builds
-        steps += protocol.relax_chunk
+        steps += relax_chunk
         if progress is not None:
             progress(f"relaxation: {steps - compression_steps} steps, kinetic energy "
                      f"{energy:.3g} J (threshold {threshold:.3g} J)")

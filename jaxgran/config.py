@@ -214,10 +214,22 @@ def _check_relations(config: dict) -> None:
         if every % r["sample_every"]:
             raise ConfigError(f"{table}.{name} ({every}) must be a multiple of "
                               f"run.sample_every ({r['sample_every']})")
+    p = config["packing"]
+    if 2 * p["homogeneity_margin"] >= gap - p["homogeneity_cell"]:
+        raise ConfigError(f"packing.homogeneity_margin ({p['homogeneity_margin']} m) leaves no "
+                          f"cells to test between walls at +-{s['h']} m")
+    if p["file"] and not Path(p["file"]).expanduser().exists():
+        raise ConfigError(f"packing.file: {p['file']} does not exist")
     steps = r.get("steps")
     if steps is not None and steps % r["sample_every"]:
         raise ConfigError(f"run.steps ({steps}) must be a multiple of run.sample_every "
                           f"({r['sample_every']})")
+    travel = (r["steps"] * r["dt"] * min(i["velocity"] if isinstance(i["velocity"], list)
+                                         else [i["velocity"]])
+              if r.get("steps") is not None else i["travel"])
+    if r["transient"] >= travel:
+        raise ConfigError(f"run.transient ({r['transient']} m) must be shorter than the "
+                          f"intruder's travel ({travel:.4g} m): nothing would be averaged")
 
 
 def validate(config: dict) -> dict:
@@ -239,6 +251,11 @@ def validate(config: dict) -> dict:
                 raise ConfigError(f"unknown key {table}.{name}; [{table}] has "
                                   + ", ".join(SCHEMA[table]))
             _check_key(table, name, value)
+            kind = SCHEMA[table][name].kind
+            if kind == "float" or (kind == "float|list" and not isinstance(value, list)):
+                value = float(value)  # 3 and 3.0 are the same length (and the same store key)
+            elif kind == "float|list":
+                value = [float(v) for v in value]
             full[table][name] = value
     _check_relations(full)
     return full
@@ -257,6 +274,9 @@ def parse_override(text: str) -> tuple[str, str, Any]:
         value = tomllib.loads(f"v = {raw.strip()}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw.strip()
+    key = SCHEMA.get(table, {}).get(name)
+    if key is not None and key.kind == "str" and not isinstance(value, str):
+        value = raw.strip()  # output.dir=2024 is a folder name
     return table, name, value
 
 

@@ -9,8 +9,10 @@ state, so a run resumed from the checkpoint written at a segment's end takes exa
 decisions as the uninterrupted run: the same lists, chunks and round-off, hence a
 bit-identical result on the same machine.
 
-Output folder (SPEC §6), every file written whole to a temporary name and renamed, so a kill at
-any moment leaves the previous version intact:
+Output folder (SPEC §6). Every file but two is written whole to a temporary name and renamed,
+so a kill at any moment leaves the previous version intact; `timeseries.csv` and
+`trajectory.dump` grow by appending whole rows and frames with one write each (a kill can at
+worst cut the last one short, and `resume` cuts both back to its checkpoint):
 
 - `config.toml`: the resolved config;
 - `summary.json`: `drag_mean`, `drag_err` (block averaging), `contacts_mean`, `velocity`,
@@ -21,7 +23,8 @@ any moment leaves the previous version intact:
   `max_overlap` is the largest overlap over the smaller radius of any pair);
 - `drag.png`: drag against intruder travel;
 - `trajectory.dump`: LAMMPS dump frames every `output.dump_every` steps (OVITO);
-- `checkpoint.npz` + `checkpoint.json`: everything needed to continue.
+- `packing.data`: the packing the run started from (LAMMPS data file; `resume` uses it);
+- `checkpoint.npz`: everything needed to continue (one file; removed when the run finishes).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import functools
 import json
 import math
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -42,7 +46,7 @@ from . import config as cfg
 from . import neighbors as nl
 from . import stress as stress_mod
 from .contact import ContactParams
-from .lammps_data import read_data
+from .lammps_data import read_data, write_data
 from .simulation import SimulationError, simulate
 from .state import State, System, replace
 from .systems import from_atoms
@@ -82,7 +86,8 @@ def step_count(config: dict) -> int:
     r = config["run"]
     if r.get("steps") is not None:
         return int(r["steps"])
-    steps = math.ceil(config["intruder"]["travel"] / (velocity_of(config) * r["dt"]) - 1e-9)
+    raw = config["intruder"]["travel"] / (velocity_of(config) * r["dt"])
+    steps = math.ceil(raw * (1 - 1e-12))  # 0.3 / (0.25 * 2e-6) is 600000, not 600001
     return int(math.ceil(steps / r["sample_every"]) * r["sample_every"])
 
 
@@ -122,11 +127,29 @@ def check_time_step(system: System, params: ContactParams, dt: float, speed: flo
 
     **Returns:** a warning (or ""). **Raises:** `cfg.ConfigError`.
     """
-    t_c = collision_time(system, params, 2 * speed)
+    return _refuse_dt(dt, collision_time(system, params, 2 * speed), 2 * speed)
+
+
+def check_config(config: dict) -> None:
+    """What can be checked of a run's config before anything is built: one velocity, and the
+    time step against the shortest collision of the smallest grains the config can make
+    (for a `packing.file` the check is repeated on its atoms)."""
+    v = velocity_of(config)
+    step_count(config)
+    g, s = config["grains"], config["system"]
+    d = min(g["disk_diameter"], g["lobe_diameter"]) * (1 - s["polydispersity"])
+    mass = 2 * g["areal_density"] * np.pi * d * d / 4  # a lobe counts its dumbbell's mass
+    radius = 0.5 * d
+    t_c = 3.2145 * (0.5 * mass / (config["contact"]["kn"] * math.sqrt(0.5 * radius))) ** 0.4 \
+        * max(2 * v, 1e-3) ** -0.2
+    _refuse_dt(config["run"]["dt"], t_c, 2 * v)
+
+
+def _refuse_dt(dt: float, t_c: float, speed: float) -> str:
     if dt > t_c / 5:
         raise cfg.ConfigError(
             f"run.dt = {dt:g} s is too large for the contact stiffness: a collision of the "
-            f"smallest grains at {2 * speed:g} m/s lasts {t_c:.3g} s; run.dt must be below "
+            f"smallest grains at {speed:g} m/s lasts {t_c:.3g} s; run.dt must be below "
             f"{t_c / 5:.3g} s (a fifth of it; 1/20 or less is accurate)")
     if dt > t_c / 20:
         return (f"warning: run.dt = {dt:g} s resolves the shortest collision ({t_c:.3g} s) "
@@ -180,20 +203,44 @@ def _atomic_write(path: Path, text: str | bytes) -> None:
     os.replace(tmp, path)
 
 
-def write_timeseries(path: Path, samples: dict) -> None:
-    rows = [",".join(COLUMNS)]
+def _rows(samples: dict) -> list[str]:
     n = len(samples.get("step", []))
+    if n == 0:
+        return []
     cols = [np.asarray(samples[c]) for c in COLUMNS]
-    for k in range(n):
-        rows.append(",".join(repr(int(c[k])) if c.dtype.kind in "iu" else repr(float(c[k]))
-                             for c in cols))
-    _atomic_write(path, "\n".join(rows) + "\n")
+    return [",".join(repr(int(c[k])) if c.dtype.kind in "iu" else repr(float(c[k]))
+                     for c in cols) for k in range(n)]
+
+
+def write_timeseries(path: Path, samples: dict) -> None:
+    """The whole series, atomically (header only for no samples)."""
+    _atomic_write(path, "\n".join([",".join(COLUMNS)] + _rows(samples)) + "\n")
+
+
+def append_timeseries(path: Path, samples: dict) -> None:
+    """Append rows with one write (whole lines; a kill can at worst cut the last line short,
+    which `resume` removes: it keeps the rows up to its checkpoint)."""
+    rows = _rows(samples)
+    if rows:
+        with open(path, "a") as fh:
+            fh.write("\n".join(rows) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
 
 
 def read_timeseries(path: Path) -> dict:
-    data = np.genfromtxt(path, delimiter=",", names=True, dtype=None, encoding=None)
-    data = np.atleast_1d(data)
-    return {name: np.asarray(data[name]) for name in data.dtype.names}
+    """The series as numpy columns (complete rows only)."""
+    lines = Path(path).read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [line.split(",") for line in lines[1:] if line.count(",") == len(header) - 1
+            and line.strip()]
+    out = {}
+    for k, name in enumerate(header):
+        values = [r[k] for r in rows]
+        out[name] = (np.array([int(v) for v in values], dtype=np.int64)
+                     if name in ("step", "n_contacts")
+                     else np.array([float(v) for v in values]))
+    return out
 
 
 def block_error(x, n_blocks: int = 10) -> float:
@@ -214,21 +261,22 @@ def _leaves(state: State):
 
 
 def save_checkpoint(folder: Path, state: State, lists, info: dict) -> None:
-    """Everything needed to continue: every leaf of the state and of the neighbor lists (with
-    jax-md's static sizes), and the run's bookkeeping `info`."""
+    """Everything needed to continue, in one file written atomically (`checkpoint.npz`):
+    every leaf of the state and of the neighbor lists, jax-md's static sizes, the run's
+    bookkeeping `info` and the shapes of the system it belongs to."""
     arrays = {f"state{k}": np.asarray(v) for k, v in enumerate(jax.tree_util.tree_leaves(state))}
     arrays.update({f"lists{k}": np.asarray(v)
                    for k, v in enumerate(jax.tree_util.tree_leaves(lists))})
     j = lists.jaxmd
     info = dict(info, jaxmd=dict(cell_list_capacity=j.cell_list_capacity,
                                  max_occupancy=j.max_occupancy, cell_size=j.cell_size))
-    tmp = folder / "checkpoint.npz.tmp"
-    with open(tmp, "wb") as fh:
+    arrays["info"] = np.array(json.dumps(info))
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".checkpoint.", suffix=".npz")
+    with os.fdopen(fd, "wb") as fh:
         np.savez(fh, **arrays)
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, folder / "checkpoint.npz")
-    _atomic_write(folder / "checkpoint.json", json.dumps(info, indent=2))
 
 
 def load_checkpoint(folder: Path, template: State, system: System):
@@ -237,13 +285,25 @@ def load_checkpoint(folder: Path, template: State, system: System):
     The lists' structure (jax-md's functions) comes from a fresh allocation at the saved state
     with the saved skin; its static sizes and every array are then those saved.
 
-    **Returns:** `(state, lists, info)`.
+    **Returns:** `(state, lists, info)`. **Raises:** `RunError` if the checkpoint does not
+    belong to this system.
     """
-    info = json.loads((folder / "checkpoint.json").read_text())
     with np.load(folder / "checkpoint.npz") as data:
+        info = json.loads(str(data["info"]))
         state_def = jax.tree_util.tree_structure(template)
-        state = jax.tree_util.tree_unflatten(
-            state_def, [jnp.asarray(data[f"state{k}"]) for k in range(state_def.num_leaves)])
+        leaves = [data[f"state{k}"] for k in range(state_def.num_leaves)]
+        # the springs' shapes follow the lists; the particles' and bodies' must match
+        fixed = (template.particles, template.bodies)
+        n_fixed = len(jax.tree_util.tree_leaves(fixed))
+        expected = [np.shape(v) for v in jax.tree_util.tree_leaves(fixed)]
+        if ([np.shape(v) for v in leaves[:n_fixed]] != expected
+                or info.get("n_grains") != _grains(system)):
+            raise RunError(f"{folder}/checkpoint.npz does not belong to this run's packing "
+                           "(different particle counts)")
+        state = jax.tree_util.tree_unflatten(state_def, [jnp.asarray(v) for v in leaves])
+        if int(state.step) != info["steps_done"]:
+            raise RunError(f"{folder}/checkpoint.npz is inconsistent (state at step "
+                           f"{int(state.step)}, bookkeeping at {info['steps_done']})")
         fresh = nl.allocate(state, system, info["skin"])
         jaxmd = dataclasses.replace(fresh.jaxmd, **info["jaxmd"])
         lists_def = jax.tree_util.tree_structure(replace(fresh, jaxmd=jaxmd))
@@ -285,11 +345,13 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
               extra: dict) -> dict:
     """`summary.json` of SPEC §6 from the samples so far."""
     transient = config["run"]["transient"]
+    v = velocity_of(config)
+    dt = config["run"]["dt"]
     x = np.asarray(samples.get("x_intruder", []))
-    keep = x >= transient if len(x) else np.zeros(0, bool)
+    travelled = v * dt * np.asarray(samples.get("step", []), dtype=np.float64)
+    keep = travelled >= transient if len(x) else np.zeros(0, bool)
     drag = np.asarray(samples.get("drag", []))[keep]
     contacts = np.asarray(samples.get("n_contacts", []))[keep]
-    v = velocity_of(config)
     done = int(samples["step"][-1]) if len(x) else 0
     return dict(
         drag_mean=float(drag.mean()) if len(drag) else float("nan"),
@@ -301,6 +363,7 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
         steps_requested=steps,
         n_grains=n_grains,
         samples_averaged=int(len(drag)),
+        packing_seed=extra.get("source", {}).get("seed"),
         max_overlap=float(np.max(samples["max_overlap"])) if len(x) else 0.0,
         wall_time_s=wall_time_s,
         particle_steps_per_s=n_grains * done / wall_time_s if wall_time_s > 0 else 0.0,
@@ -354,9 +417,10 @@ def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    ax.plot(samples["x_intruder"], samples["drag"], lw=0.6)
+    travelled = velocity_of(config) * config["run"]["dt"] * np.asarray(samples["step"], float)
+    ax.plot(travelled, samples["drag"], lw=0.6)
     ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
-    ax.set_xlabel("intruder travel x (m)")
+    ax.set_xlabel("intruder travel (m)")
     ax.set_ylabel("drag F_D (N)")
     ax.set_title(f"V = {velocity_of(config):g} m/s, mu = {config['contact']['mu']:g}, "
                  f"phi = {config['system']['phi']:g}")
@@ -376,6 +440,7 @@ def _concat(a: dict, b: dict) -> dict:
 def prepare_run(config: dict, progress=None):
     """Atoms, system, initial state, layout and contact parameters of a config, and the
     time-step check (before anything compiles)."""
+    check_config(config)
     atoms, source = initial_atoms(config, progress)
     v = velocity_of(config)
     system, state, layout = from_atoms(atoms, config["grains"]["areal_density"],
@@ -391,11 +456,15 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
 
     **Returns:** the summary (also written to `summary.json`). **Raises:** `RunError` when a
     guard stops the run (NaN, overlaps beyond `run.max_overlap` of a radius); the folder then
-    holds everything measured until then.
+    holds everything measured until then. `cfg.ConfigError` for a time step too large.
     """
     folder = Path(out_dir or config["output"]["dir"])
     folder.mkdir(parents=True, exist_ok=True)
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    resuming = _resume and (folder / "checkpoint.npz").exists()
+    if resuming:
+        # the packing the run started from, not a new one
+        config = dict(config, packing=dict(config["packing"], file=str(folder / "packing.data")))
     atoms, system, state, layout, params, source, warning = prepare_run(config, say)
     if warning:
         say(warning)
@@ -403,22 +472,28 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     sample_every = config["run"]["sample_every"]
     steps = step_count(config)
     dump_every = config["output"]["dump_every"]
-    samples, done, wall = {}, 0, 0.0
-    lists = None
-    if _resume and (folder / "checkpoint.json").exists():
+    checkpoint_every = config["run"]["checkpoint_every"]
+    n_grains = _grains(system)
+    samples, done, wall, skin, lists = {}, 0, 0.0, None, None
+    if resuming:
         state, lists, info = load_checkpoint(folder, state, system)
-        done, wall = info["steps_done"], info["wall_time_s"]
+        done, wall, skin = info["steps_done"], info["wall_time_s"], info["skin"]
+        source = info["source"]
         samples = read_timeseries(folder / "timeseries.csv")
         samples = {k: v[samples["step"] <= done] for k, v in samples.items()}
+        write_timeseries(folder / "timeseries.csv", samples)  # drop rows past the checkpoint
         say(f"resuming at step {done} of {steps}")
     else:
-        cfg.save(config, folder / "config.toml")
-        for stale in ("checkpoint.json", "checkpoint.npz", "trajectory.dump", "summary.json"):
+        for stale in ("checkpoint.npz", "trajectory.dump", "summary.json", "timeseries.csv",
+                      "drag.png", "packing_first.png", "packing_last.png"):
             (folder / stale).unlink(missing_ok=True)
-    n_grains = _grains(system)
+        cfg.save(dict(config, output=dict(config["output"], dir=str(folder))),
+                 folder / "config.toml")
+        write_data(folder / "packing.data", atoms, config["grains"]["areal_density"])
+        write_timeseries(folder / "timeseries.csv", {})
     say(f"jaxgran: {n_grains} grains ({system.n_bodies} dumbbells) from {source['source']}, "
-        f"intruder D = {config['intruder']['diameter']} m at V = {velocity_of(config)} m/s, "
-        f"{steps} steps of {dt} s -> {folder}")
+        f"intruder D = {2 * float(system.intruder_radius):g} m at V = {velocity_of(config)} "
+        f"m/s, {steps} steps of {dt} s -> {folder}")
     writer = None
     if dump_every:
         writer = TrajectoryWriter(folder / "trajectory.dump", append=True, after_step=done)
@@ -428,46 +503,75 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     progress = Progress(steps, quiet, start_step=done)
     observe = observer(dt)
     boundaries = _boundaries(steps, config)
+    limit = config["run"]["max_overlap"]
     try:
         while done < steps:
             n = int(boundaries[np.searchsorted(boundaries, done, side="right")]) - done
             t0 = time.perf_counter()
+            seen = []
+
+            def watch(d, total, pieces, base=done, seen=seen):
+                # the overlap guard, chunk by chunk (between chunks, on the host)
+                seen[:] = pieces
+                _check_overlap(limit, pieces[-1])
+                progress(base + d, float(pieces[-1]["drag"][-1]))
+
             try:
                 state, lists, new, info = simulate(
                     state, system, params, dt, n, sample_every=sample_every, lists=lists,
-                    setup=done == 0, observe=observe,
-                    progress=lambda d, total, pieces, base=done: progress(
-                        base + d, float(pieces[-1]["drag"][-1])))
-            except SimulationError as err:
-                if err.samples:
-                    samples = _concat(samples, _columns(err.samples))
+                    skin=skin, setup=done == 0, observe=observe, progress=watch)
+            except (SimulationError, RunError) as err:
+                got = err.samples if isinstance(err, SimulationError) else _joined(seen)
+                if got:
+                    samples = _concat(samples, _columns(got))
+                    append_timeseries(folder / "timeseries.csv", _columns(got))
+                if isinstance(err, RunError):
+                    raise
                 raise RunError(f"the run stopped: {err}") from err
             wall += time.perf_counter() - t0
-            samples = _concat(samples, _columns(new))
+            skin = info.skin  # a skin widened in this segment stays (lists allocated with it)
+            new = _columns(new)
+            samples = _concat(samples, new)
+            append_timeseries(folder / "timeseries.csv", new)
             done += n
-            _check_overlap(config, new, samples)
             if writer is not None and (done % dump_every == 0 or done == steps):
                 writer.write(frame_from_state(state, system, layout, lists=lists, params=params,
                                               dt=dt, atoms=atoms, time=done * dt))
-            write_timeseries(folder / "timeseries.csv", samples)
-            checkpoint_every = config["run"]["checkpoint_every"]
             if done < steps and checkpoint_every and done % checkpoint_every == 0:
                 save_checkpoint(folder, state, lists,
-                                dict(steps_done=done, wall_time_s=wall, skin=info.skin))
+                                dict(steps_done=done, wall_time_s=wall, skin=skin,
+                                     n_grains=n_grains, source=source))
     except RunError as err:
         summary = summarize(config, samples, n_grains, steps, wall, dict(extra, error=str(err)))
-        if samples:
-            write_timeseries(folder / "timeseries.csv", samples)
-        _atomic_write(folder / "summary.json", json.dumps(summary, indent=2))
+        _atomic_write(folder / "summary.json", _json(summary))
         err.summary = summary
         raise
     finally:
         if writer is not None:
             writer.close()
     summary = summarize(config, samples, n_grains, steps, wall, extra)
-    _atomic_write(folder / "summary.json", json.dumps(summary, indent=2))
+    _atomic_write(folder / "summary.json", _json(summary))
+    (folder / "checkpoint.npz").unlink(missing_ok=True)  # finished: nothing to resume
     _plot_drag(folder, samples, config)
     return summary
+
+
+def _json(summary: dict) -> str:
+    """Strict JSON: NaN (no samples to average) is written as null."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        return v
+
+    return json.dumps(clean(summary), indent=2, allow_nan=False)
+
+
+def _joined(pieces) -> dict:
+    if not pieces:
+        return {}
+    return {k: np.concatenate([p[k] for p in pieces]) for k in pieces[0]}
 
 
 def _boundaries(steps: int, config: dict) -> np.ndarray:
@@ -484,8 +588,7 @@ def _columns(samples: dict) -> dict:
     return {k: np.asarray(samples[k]) for k in COLUMNS if k in samples}
 
 
-def _check_overlap(config: dict, new: dict, samples: dict) -> None:
-    limit = config["run"]["max_overlap"]
+def _check_overlap(limit: float, new: dict) -> None:
     worst = np.asarray(new["max_overlap"])
     bad = np.flatnonzero(worst > limit)
     if len(bad):
@@ -493,27 +596,26 @@ def _check_overlap(config: dict, new: dict, samples: dict) -> None:
         raise RunError(f"overlap of {worst[k]:.3g} of a grain's radius at step "
                        f"{int(new['step'][k])} (run.max_overlap = {limit}): the grains are "
                        "pushed harder than the contact stiffness can hold at this time step "
-                       "or speed")
-
-
-def _default_skin(system: System) -> float:
-    return 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile])))
+                       "or speed (or the packing jammed around the intruder)")
 
 
 def resume(out_dir: str | Path, quiet: bool = False) -> dict:
-    """Continue the run in `out_dir` from its last checkpoint (its own `config.toml`)."""
+    """Continue the run in `out_dir` from its last checkpoint, with its own `config.toml` and
+    `packing.data`. A finished run (summary, no checkpoint) is not run again."""
     folder = Path(out_dir)
     if not (folder / "config.toml").exists():
         raise cfg.ConfigError(f"{folder} holds no run (no config.toml)")
     config = cfg.load(folder / "config.toml")
-    if (folder / "summary.json").exists() and not (folder / "checkpoint.json").exists():
-        summary = json.loads((folder / "summary.json").read_text())
-        if "error" not in summary:
-            return summary  # already finished
+    if not (folder / "checkpoint.npz").exists():
+        if (folder / "summary.json").exists():
+            summary = json.loads((folder / "summary.json").read_text())
+            if "error" not in summary:
+                return summary  # already finished
+        raise cfg.ConfigError(f"{folder} has no checkpoint to resume from (run.checkpoint_every "
+                              "was 0, or the run stopped before the first one)")
     return run(config, folder, quiet=quiet, _resume=True)
 
 
-__all__ = ["RunError", "collision_time", "check_time_step", "plot", "prepare_run", "resume",
-           "run",
-           "step_count", "summarize"]
+__all__ = ["RunError", "check_config", "check_time_step", "collision_time", "plot",
+           "prepare_run", "resume", "run", "step_count", "summarize"]
 

@@ -195,7 +195,8 @@ def _profile(grain, free, edges, segment, n_tests, alpha):
     seg_free = np.add.reduceat(band_free, cuts, axis=1)
     k = seg_free.shape[1]
     if k < 3:
-        return phi, np.full(len(phi), np.inf)
+        # too short a band to estimate its noise: the plain tolerance test alone
+        return phi, np.zeros(len(phi))
     weight = seg_free / seg_free.sum(1, keepdims=True)
     seg_phi = seg_grain / np.maximum(seg_free, 1e-300)
     variance = np.sum(weight * (seg_phi - phi[:, None]) ** 2, axis=1) * k / (k - 1)

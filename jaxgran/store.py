@@ -2,7 +2,8 @@
 builds the same packing twice.
 
 A packing is decided by the `[system]` and `[grains]` tables, the intruder's diameter, the
-packing protocol's knobs in `[packing]` (not `file`, `store` or `retries`, which do not change
+contact law's stiffness and damping (the compression runs with them), the packing protocol's
+knobs in `[packing]` (not `file`, `store` or `retries`, which do not change
 the result) and the packing code's version (`PACKING_VERSION`, raised whenever the
 algorithm changes what it produces). The key is the SHA-256 of those values as canonical JSON.
 Each entry is two files in the store folder, written atomically:
@@ -17,12 +18,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import tempfile
 from pathlib import Path
 
 from .lammps_data import AtomData, read_data, write_data
 
 #: raise when the packing algorithms change what they produce for the same parameters
-PACKING_VERSION = 1
+PACKING_VERSION = 2
 
 #: `[packing]` keys that do not change the packing made
 _NOT_IN_KEY = ("file", "store", "retries")
@@ -34,6 +36,8 @@ def packing_parameters(config: dict) -> dict:
         "system": dict(config["system"]),
         "grains": dict(config["grains"]),
         "intruder_diameter": config["intruder"]["diameter"],
+        # the compression and relaxation run with the contact law's stiffness and damping
+        "contact": {k: config["contact"][k] for k in ("kn", "kt", "gamma_n", "gamma_t")},
         "packing": {k: v for k, v in config["packing"].items() if k not in _NOT_IN_KEY},
         "packing_version": PACKING_VERSION,
     }
@@ -80,9 +84,11 @@ def save(config: dict, atoms: AtomData, record: dict) -> Path | None:
     write_data(data, atoms, areal_density=config["grains"]["areal_density"],
                title=f"jaxgran packing {key}")
     meta = dict(record, key=key, parameters=packing_parameters(config))
-    tmp = folder / f"{key}.json.tmp"
-    tmp.write_text(json.dumps(meta, indent=2, sort_keys=True, default=_plain))
-    tmp.replace(folder / f"{key}.json")
+    # unique temporary names: workers of a sweep may store the same packing at once
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.", suffix=".json")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(json.dumps(meta, indent=2, sort_keys=True, default=_plain))
+    os.replace(tmp, folder / f"{key}.json")
     return data
 
 

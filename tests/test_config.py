@@ -20,7 +20,7 @@ def test_file_and_overrides(tmp_path):
     path = tmp_path / "c.toml"
     path.write_text('[system]\nphi = 0.43\n[intruder]\nvelocity = [0.01, 0.1]\n')
     c = cfg.load(path, ["contact.mu=0", "grains.inertia=sphere", "run.steps=2000",
-                        'output.dir="out dir"'])
+                        "run.transient=0", 'output.dir="out dir"'])
     assert c["system"]["phi"] == 0.43 and c["intruder"]["velocity"] == [0.01, 0.1]
     assert c["contact"]["mu"] == 0 and c["grains"]["inertia"] == "sphere"
     assert c["run"]["steps"] == 2000 and c["output"]["dir"] == "out dir"
@@ -47,6 +47,10 @@ def test_file_and_overrides(tmp_path):
     (["intruder.diameter=0.58", "system.h=0.3"], r"intruder\.diameter \(0\.58 m\) must leave "
                                                  r"room"),
     (["system.lx=0.05"], r"system\.lx \(0\.05 m\) must be at least intruder\.diameter"),
+    (["run.transient=0.05"], r"run\.transient \(0\.05 m\) must be shorter than the "
+                             r"intruder's travel \(0\.05 m\)"),
+    (['packing.file="/nonexistent.data"'], r"packing\.file: /nonexistent\.data does not "
+                                           r"exist"),
     (["system.h=-0.1"], r"system\.h must be a number in \(0, 100\]"),
     (["grains.disk_diameter=0"], r"grains\.disk_diameter must be a number in \(0, 1\]"),
     (["phi=0.5"], r"--set takes table\.key=value"),

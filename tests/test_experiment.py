@@ -47,7 +47,10 @@ def test_output_folder_has_the_contract_files(packing_file, tmp_path):
     assert series.dtype.names[:5] == ("step", "t", "x_intruder", "drag", "n_contacts")
     np.testing.assert_array_equal(series["step"], np.arange(100, 1001, 100))
     assert series["drag"].mean() == pytest.approx(summary["drag_mean"], rel=1e-12)
-    assert cfg.load(tmp_path / "config.toml") == config
+    resolved = cfg.load(tmp_path / "config.toml")  # the config, with the folder it ran in
+    assert resolved == dict(config, output=dict(config["output"], dir=str(tmp_path)))
+    assert (tmp_path / "packing.data").exists()
+    assert not (tmp_path / "checkpoint.npz").exists()  # finished: nothing to resume
     from jaxgran.trajectory import read_frames
 
     frames = read_frames(tmp_path / "trajectory.dump")
@@ -116,7 +119,7 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_p
     reference = jaxgran("run", "--out", str(whole), "--quiet", *sets)
     victim = jaxgran("run", "--out", str(broken), "--quiet", *sets)
     deadline = time.time() + 300
-    while not (broken / "checkpoint.json").exists():
+    while not (broken / "checkpoint.npz").exists():
         assert victim.poll() is None, victim.communicate()
         assert time.time() < deadline
         time.sleep(0.05)
