@@ -447,7 +447,30 @@ def prepare_run(config: dict, progress=None):
                                        config["grains"]["inertia"], intruder_velocity=v)
     params = contact_params(config)
     warning = check_time_step(system, params, config["run"]["dt"], v)
+    if config["packing"]["file"]:
+        warning = "\n".join(w for w in (warning, _file_geometry(atoms, config)) if w)
     return atoms, system, state, layout, params, source, warning
+
+
+def _file_geometry(atoms, config: dict) -> str:
+    """A note when a packing file's geometry differs from the config's (the file's is used)."""
+    from .lammps_data import TYPE_INTRUDER, TYPE_WALL
+
+    t = np.asarray(atoms.types)
+    found = {"system.lx": float(atoms.box[1] - atoms.box[0])}
+    walls = np.abs(np.asarray(atoms.position)[t == TYPE_WALL, 1])
+    if len(walls):
+        found["system.h"] = float(walls.max())
+    if np.any(t == TYPE_INTRUDER):
+        found["intruder.diameter"] = float(np.asarray(atoms.diameter)[t == TYPE_INTRUDER][0])
+    differ = []
+    for dotted, value in found.items():
+        table, key = dotted.split(".")
+        if not math.isclose(value, config[table][key], rel_tol=1e-9):
+            differ.append(f"{dotted} = {value:g} (config: {config[table][key]:g})")
+    if not differ:
+        return ""
+    return ("note: the packing file's geometry is used, not the config's: " + ", ".join(differ))
 
 
 def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,

@@ -142,3 +142,14 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_p
     for fa, fb in zip(frames_a, frames_b, strict=True):
         for name in fa.columns:
             np.testing.assert_array_equal(fa.columns[name], fb.columns[name])
+
+
+def test_a_packing_file_with_other_geometry_is_noted(packing_file):
+    from jaxgran.lammps_data import read_data
+
+    atoms = read_data(packing_file)
+    assert experiment._file_geometry(atoms, small_config(packing_file)) == ""
+    other = small_config(packing_file, "system.h=0.1", "intruder.diameter=0.04")
+    note = experiment._file_geometry(atoms, other)
+    assert "system.h = 0.08 (config: 0.1)" in note
+    assert "intruder.diameter = 0.03 (config: 0.04)" in note
