@@ -544,6 +544,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
                     state, system, params, dt, n, sample_every=sample_every, lists=lists,
                     skin=skin, setup=done == 0, observe=observe, progress=watch)
             except (SimulationError, RunError) as err:
+                wall += time.perf_counter() - t0
                 got = err.samples if isinstance(err, SimulationError) else _joined(seen)
                 if got:
                     samples = _concat(samples, _columns(got))
