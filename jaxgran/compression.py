@@ -47,7 +47,8 @@ import numpy as np
 from . import bodies as rigid
 from .contact import ContactParams
 from .lammps_data import AtomData
-from .neighbors import ContactLists, minimum_image
+from .neighbors import ContactLists
+from .observables import largest_overlap
 from .integrate import step
 from .neighbors import max_displacement_sq
 from .simulation import _evaluate, prepare, simulate
@@ -84,24 +85,10 @@ class Protocol:
 
 
 def _largest_overlap(state: State, system: System, lists: ContactLists, params) -> dict:
-    """`observe` hook: the largest overlap over the smaller radius, of all candidate pairs."""
+    """`observe` hook: the largest overlap over the smaller radius, and the kinetic energy."""
     del params
-    p = state.particles.position
-    n = p.shape[0]
-    pi, pj = jnp.minimum(lists.pair_i, n - 1), jnp.minimum(lists.pair_j, n - 1)
-    dx, dy = minimum_image(p[pi, 0] - p[pj, 0], p[pi, 1] - p[pj, 1], system)
-    xi = lists.radius_i + lists.radius_j - jnp.sqrt(dx * dx + dy * dy)
-    rel = jnp.where(lists.candidate, xi / jnp.minimum(lists.radius_i, lists.radius_j), 0.0)
-    worst = jnp.max(rel, initial=0.0)
-    if system.has_intruder:
-        k = jnp.minimum(lists.intruder_neighbors, system.n_mobile - 1)
-        dx, dy = minimum_image(p[k, 0] - state.intruder.position[0],
-                               p[k, 1] - state.intruder.position[1], system)
-        r = system.radius[k]
-        xi = r + system.intruder_radius - jnp.sqrt(dx * dx + dy * dy)
-        worst = jnp.maximum(worst, jnp.max(jnp.where(lists.intruder_candidate, xi / r, 0.0),
-                                           initial=0.0))
-    return dict(max_overlap=worst, kinetic_energy=kinetic_energy(state, system))
+    return dict(max_overlap=largest_overlap(state, system, lists),
+                kinetic_energy=kinetic_energy(state, system))
 
 
 def _scale_y(state: State, system: System, factor):

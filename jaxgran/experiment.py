@@ -47,6 +47,7 @@ from . import neighbors as nl
 from . import stress as stress_mod
 from .contact import ContactParams
 from .lammps_data import read_data, write_data
+from .observables import largest_overlap
 from .simulation import SimulationError, simulate
 from .state import State, System, replace
 from .systems import from_atoms
@@ -157,25 +158,6 @@ def _refuse_dt(dt: float, t_c: float, speed: float) -> str:
     return ""
 
 
-def _largest_overlap(state: State, system: System, lists, params) -> jax.Array:
-    p = state.particles.position
-    n = p.shape[0]
-    pi, pj = jnp.minimum(lists.pair_i, n - 1), jnp.minimum(lists.pair_j, n - 1)
-    dx, dy = nl.minimum_image(p[pi, 0] - p[pj, 0], p[pi, 1] - p[pj, 1], system)
-    xi = lists.radius_i + lists.radius_j - jnp.sqrt(dx * dx + dy * dy)
-    rel = jnp.where(lists.candidate, xi / jnp.minimum(lists.radius_i, lists.radius_j), 0.0)
-    worst = jnp.max(rel, initial=0.0)
-    if system.has_intruder:
-        k = jnp.minimum(lists.intruder_neighbors, system.n_mobile - 1)
-        dx, dy = nl.minimum_image(p[k, 0] - state.intruder.position[0],
-                                  p[k, 1] - state.intruder.position[1], system)
-        r = system.radius[k]
-        xi = r + system.intruder_radius - jnp.sqrt(dx * dx + dy * dy)
-        worst = jnp.maximum(worst, jnp.max(jnp.where(lists.intruder_candidate, xi / r, 0.0),
-                                           initial=0.0))
-    return worst
-
-
 @functools.cache
 def observer(dt: float):
     """The extra sampled observables of a run (one function per `dt`, so compiled chunks are
@@ -185,7 +167,7 @@ def observer(dt: float):
     def observe(state, system, lists, params):
         tensor = stress_mod.per_particle_stress(state, system, lists, params, dt)["intruder"]
         return dict(intruder_stress=stress_mod.pressure_like(tensor),
-                    max_overlap=_largest_overlap(state, system, lists, params))
+                    max_overlap=largest_overlap(state, system, lists))
 
     return observe
 

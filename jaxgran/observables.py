@@ -1,10 +1,12 @@
-"""Whole-system diagnostics: energies and momentum (checks of the integrator and contact law).
+"""Whole-system diagnostics: energies, momentum and the largest overlap (checks of the
+integrator and contact law, and the overlap guards).
 
 The drag and contact number of the intruder are in `intruder.py`.
 """
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .contact import hertz_energy
@@ -45,3 +47,24 @@ def momentum(state: State, system: System):
     n = system.n_disks
     p = jnp.sum(system.mass[:n, None] * state.particles.velocity[:n], axis=0)
     return p + jnp.sum(system.body_mass[:, None] * state.bodies.velocity, axis=0)
+
+
+def largest_overlap(state: State, system: System, lists: ContactLists) -> jax.Array:
+    """The largest overlap over the smaller radius of any listed pair, grain-grain,
+    grain-wall or grain-intruder (0 when nothing overlaps). Jittable, `[]`."""
+    p = state.particles.position
+    n = p.shape[0]
+    pi, pj = jnp.minimum(lists.pair_i, n - 1), jnp.minimum(lists.pair_j, n - 1)
+    dx, dy = minimum_image(p[pi, 0] - p[pj, 0], p[pi, 1] - p[pj, 1], system)
+    xi = lists.radius_i + lists.radius_j - jnp.sqrt(dx * dx + dy * dy)
+    rel = jnp.where(lists.candidate, xi / jnp.minimum(lists.radius_i, lists.radius_j), 0.0)
+    worst = jnp.max(rel, initial=0.0)
+    if system.has_intruder:
+        k = jnp.minimum(lists.intruder_neighbors, system.n_mobile - 1)
+        dx, dy = minimum_image(p[k, 0] - state.intruder.position[0],
+                               p[k, 1] - state.intruder.position[1], system)
+        r = system.radius[k]
+        xi = r + system.intruder_radius - jnp.sqrt(dx * dx + dy * dy)
+        worst = jnp.maximum(worst, jnp.max(jnp.where(lists.intruder_candidate, xi / r, 0.0),
+                                           initial=0.0))
+    return worst
