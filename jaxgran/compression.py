@@ -51,7 +51,7 @@ from .neighbors import ContactLists
 from .observables import largest_overlap
 from .integrate import step
 from .neighbors import max_displacement_sq
-from .simulation import _evaluate, prepare, simulate
+from .simulation import _evaluate, default_skin, prepare, simulate
 from .state import State, System, kinetic_energy, replace
 from .systems import WALL_DIAMETER, from_atoms, to_atoms
 
@@ -152,10 +152,6 @@ def _status(state: State, system: System, lists: ContactLists):
     return out["max_overlap"], out["kinetic_energy"]
 
 
-def _grain_count(system: System) -> int:
-    return system.n_disks + system.n_bodies
-
-
 def packing_atoms(state: State, system: System, layout, template: AtomData, h: float):
     """The atoms of a state, in the template's id order, wrapped into the box of walls at
     `+-h` (image flags zero; `write_data` puts each dumbbell's lobes in one image)."""
@@ -205,7 +201,7 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         raise ValueError(f"system.h ({h} m) must be below the loose packing's walls ({h0} m)")
     system, state, layout = from_atoms(atoms, areal_density, inertia, intruder_velocity=0.0)
     params = dataclasses.replace(contact, mu=protocol.mu, viscous=protocol.viscous)
-    dt, n_grains = protocol.dt, _grain_count(system)
+    dt, n_grains = protocol.dt, system.n_grains
     half_gap, target = h0 - 0.5 * w, h - 0.5 * w
     lists, rebuilds, steps, stage = None, 0, 0, 0
     overlap, energy = 0.0, 0.0
@@ -228,7 +224,7 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
             "for this mixture, or the protocol too fast",
             atoms=packing_atoms(state, system, layout, atoms, half_gap + 0.5 * w))
 
-    skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile])))
+    skin = default_skin(system)
     lists, state, _ = prepare(state, system, skin)
     stuck = 0
     grain_area = float(np.sum(np.pi * np.asarray(system.radius[: system.n_mobile]) ** 2))

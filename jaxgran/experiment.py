@@ -279,7 +279,7 @@ def load_checkpoint(folder: Path, template: State, system: System):
         n_fixed = len(jax.tree_util.tree_leaves(fixed))
         expected = [np.shape(v) for v in jax.tree_util.tree_leaves(fixed)]
         if ([np.shape(v) for v in leaves[:n_fixed]] != expected
-                or info.get("n_grains") != _grains(system)):
+                or info.get("n_grains") != system.n_grains):
             raise RunError(f"{folder}/checkpoint.npz does not belong to this run's packing "
                            "(different particle counts)")
         state = jax.tree_util.tree_unflatten(state_def, [jnp.asarray(v) for v in leaves])
@@ -362,10 +362,6 @@ def _version() -> str:
         return f"jaxgran {version('jaxgran')}"
     except PackageNotFoundError:
         return "jaxgran (not installed)"
-
-
-def _grains(system: System) -> int:
-    return system.n_disks + system.n_bodies
 
 
 def plot(out_dir: str | Path) -> list[Path]:
@@ -478,7 +474,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     steps = step_count(config)
     dump_every = config["output"]["dump_every"]
     checkpoint_every = config["run"]["checkpoint_every"]
-    n_grains = _grains(system)
+    n_grains = system.n_grains
     samples, done, wall, skin, lists = {}, 0, 0.0, None, None
     if resuming:
         state, lists, info = load_checkpoint(folder, state, system)

@@ -64,6 +64,15 @@ def _chunk(state, system, lists, params, dt, n_samples, capacity, sample_every, 
                      observe)
 
 
+def default_skin(system: System) -> float:
+    """A tenth of the smallest grain diameter (0.002 m without grains): on a dense packing
+    (phi = 0.8) this halved the pairs beyond contact against 0.2 d, for a rebuild every ~200
+    steps (1.3x faster)."""
+    skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile]),
+                                    initial=np.inf))
+    return skin if math.isfinite(skin) else 0.002
+
+
 def prepare(state: State, system: System, skin: float, lists=None):
     """Fresh lists at the state's positions, with the state's springs moved into their slots.
 
@@ -127,13 +136,7 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
     if n_steps % sample_every:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of sample_every "
                          f"({sample_every})")
-    if skin is None:
-        # a tenth of the smallest grain diameter: on a dense packing (phi = 0.8) this halved
-        # the pairs beyond contact against 0.2 d, for a rebuild every ~200 steps (1.3x faster)
-        skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile]),
-                                        initial=np.inf))
-        skin = skin if math.isfinite(skin) else 0.002
-    skin = float(skin)
+    skin = default_skin(system) if skin is None else float(skin)
     limit_sq = (0.5 * skin) ** 2
     max_skin = 8.0 * skin
     if chunk_samples is None:

@@ -53,6 +53,11 @@ class System:
         return self.n_disks + 2 * self.n_bodies
 
     @property
+    def n_grains(self) -> int:
+        """Grains as bodies: free disks plus dumbbells."""
+        return self.n_disks + self.n_bodies
+
+    @property
     def n_particles(self) -> int:
         return self.n_mobile + self.n_walls
 
