@@ -1,7 +1,7 @@
 """Finite-size check of the drag (SPEC §3): the same physics in boxes of several sizes.
 
     python benchmarks/finite_size.py [--sizes 0.4x0.15,0.4x0.3,0.8x0.3] [--seeds 0]
-        [--travel 0.1] [--set table.key=value ...]
+        [--travel 0.1] [--set table.key=value ...] [--tag _name]
 
 Defaults: the paper's study A condition (phi = 0.82, mu = 0.5, D = 0.05 m, half dumbbells,
 V = 0.25 m/s). For each box and seed: make (or reuse) the homogeneous packing, run, and
@@ -26,6 +26,7 @@ def main():
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--travel", type=float, default=0.1)
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--tag", default="", help="appended to the results file's name")
     a = ap.parse_args()
     base = ["system.phi=0.82", "contact.mu=0.5", "intruder.diameter=0.05",
             "intruder.velocity=0.25", f"intruder.travel={a.travel}", "run.transient=0.02"]
@@ -56,7 +57,7 @@ def main():
                   flush=True)
             rows.append(row)
     path = os.path.join(os.path.dirname(__file__), "results",
-                        f"finite_size_{datetime.date.today()}.json")
+                        f"finite_size_{datetime.date.today()}{a.tag}.json")
     with open(path, "w") as fh:
         json.dump(rows, fh, indent=2, default=float)
 
