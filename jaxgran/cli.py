@@ -1,6 +1,7 @@
 """The `jaxgran` command. It only parses arguments and calls the Python API.
 
     jaxgran run [CONFIG] [--set table.key=value ...] [--out DIR] [--quiet]
+    jaxgran scan [CONFIG] [--set table.key=[v1, v2, ...] ...] [--out DIR] [--quiet]
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
@@ -46,6 +47,31 @@ def run(config: dict, args) -> int:
         return 2
     _print_summary(summary)
     return 0
+
+
+def scan(config: dict, args) -> int:
+    from .compression import PackingError
+    from .sweeps import scan as run_scan
+
+    try:
+        rows = run_scan(config, args.out, quiet=args.quiet)
+    except (ConfigError, PackingError) as err:
+        print(f"jaxgran scan: {err}", file=sys.stderr)
+        return 2
+    keys = [k for k in rows[0] if "." in k]
+    print(" | ".join(keys + ["drag (N)", "N_c", "steps", "outcome"]))
+    for row in rows:
+        values = [f"{row[k]:g}" for k in keys]
+        drag = (f"{row['drag_mean']:.5g} +- {row['drag_err']:.2g}"
+                if isinstance(row["drag_mean"], float) else "-")
+        contacts = (f"{row['contacts_mean']:.3g}" if isinstance(row["contacts_mean"], float)
+                    else "-")
+        print(" | ".join(values + [drag, contacts, str(row["steps"]),
+                                   row["error"][:80] or "done"]))
+    folder = args.out or config["output"]["dir"]
+    print(f"scan table {folder}/scan.csv, fits {folder}/scan.json, figure "
+          f"{folder}/drag_vs_velocity.png")
+    return 1 if any(row["error"] for row in rows) else 0
 
 
 def resume(args) -> int:
@@ -107,6 +133,17 @@ def main(argv=None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     _config_arguments(p)
     p.add_argument("--out", help="output folder (default: output.dir)")
+    p = sub.add_parser(
+        "scan", help="run every combination of the list-valued keys of a config as batches",
+        description="A config key given as a list (intruder.velocity = [0.01, 0.1, 0.25], or "
+        "--set contact.mu=[0,0.5]) is a scan axis; every combination of values is a member. "
+        "Members on packings of one size run together as one vmapped batch. Writes one "
+        "folder per member (as jaxgran run does), scan.csv, scan.json (fits of "
+        "F_0 + c V^2 and a power law over V > 0.01 m/s) and drag_vs_velocity.png.",
+        epilog="config keys (--set table.key=value):\n" + describe_config(),
+        formatter_class=argparse.RawDescriptionHelpFormatter)
+    _config_arguments(p)
+    p.add_argument("--out", help="scan folder (default: output.dir)")
     p = sub.add_parser("plot", help="make the figures of an existing output folder")
     p.add_argument("dir", help="the run's output folder")
     p = sub.add_parser("resume", help="continue an interrupted run in its own folder")
@@ -142,8 +179,14 @@ def main(argv=None) -> int:
             from .experiment import check_config
 
             check_config(config)  # a velocity list, a time step too large: refused here
+        if args.command == "scan":
+            from .sweeps import plan
+
+            plan(config)  # every member checked as a run's config
     except ConfigError as err:
         parser.error(str(err))
+    if args.command == "scan":
+        return scan(config, args)
     if args.command == "pack":
         return pack(config, args)
     return run(config, args)

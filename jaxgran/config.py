@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import itertools
 import math
 import tomllib
 from collections.abc import Iterable
@@ -31,7 +32,7 @@ class Key:
     """One config key: its default, accepted type and allowed range."""
 
     default: Any
-    kind: str  # "float", "int", "bool", "str", "float|list" (a number or a list of them)
+    kind: str  # "float", "int", "bool", "str"; numbers may also be lists (a scan)
     low: float | None = None
     high: float | None = None
     low_open: bool = False
@@ -40,10 +41,15 @@ class Key:
     optional: bool = False  # may be absent (default None)
     doc: str = ""
 
+    @property
+    def scannable(self) -> bool:
+        """Numbers may be given as a list: each value is one member of a scan."""
+        return self.kind in ("float", "int")
+
     def allowed(self) -> str:
         if self.choices:
             return "one of " + ", ".join(repr(c) for c in self.choices)
-        noun = {"float": "a number", "float|list": "a number", "int": "an integer",
+        noun = {"float": "a number", "int": "an integer",
                 "bool": "true or false", "str": "a string"}[self.kind]
         if self.low is None and self.high is None:
             return noun
@@ -95,8 +101,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "intruder": {
         "diameter": _f(0.03, 0.0, 10.0, low_open=True, doc="intruder diameter D (m)"),
-        "velocity": Key(0.25, "float|list", 0.0, 100.0, low_open=True,
-                        doc="intruder speed V (m/s), or a list of speeds for a scan"),
+        "velocity": _f(0.25, 0.0, 100.0, low_open=True,
+                       doc="intruder speed V (m/s), or a list of speeds for a scan"),
         "travel": _f(0.05, 0.0, None, low_open=True, doc="distance the intruder moves (m)"),
     },
     "run": {
@@ -153,6 +159,9 @@ def _kind_ok(key: Key, value) -> bool:
     def number(v):
         return isinstance(v, int | float) and not isinstance(v, bool)
 
+    if key.kind in ("float", "int") and isinstance(value, list):
+        # a list of values is a scan axis (`jaxgran scan`)
+        return len(value) > 0 and all(_kind_ok(key, v) for v in value)
     if key.kind == "float":
         return number(value)
     if key.kind == "int":
@@ -161,9 +170,6 @@ def _kind_ok(key: Key, value) -> bool:
         return isinstance(value, bool)
     if key.kind == "str":
         return isinstance(value, str)
-    if key.kind == "float|list":
-        return number(value) or (isinstance(value, list) and len(value) > 0
-                                 and all(number(v) for v in value))
     raise AssertionError(key.kind)
 
 
@@ -186,7 +192,7 @@ def _check_key(table: str, name: str, value) -> None:
     where = f"{table}.{name}"
     if not _kind_ok(key, value):
         raise ConfigError(f"{where} must be {key.allowed()}"
-                          f"{' or a list of them' if key.kind == 'float|list' else ''}, "
+                          f"{' or a list of them (a scan)' if key.scannable else ''}, "
                           f"got {value!r} ({type(value).__name__})")
     for v in value if isinstance(value, list) else [value]:
         if not _in_range(key, v):
@@ -224,9 +230,8 @@ def _check_relations(config: dict) -> None:
     if steps is not None and steps % r["sample_every"]:
         raise ConfigError(f"run.steps ({steps}) must be a multiple of run.sample_every "
                           f"({r['sample_every']})")
-    travel = (r["steps"] * r["dt"] * min(i["velocity"] if isinstance(i["velocity"], list)
-                                         else [i["velocity"]])
-              if r.get("steps") is not None else i["travel"])
+    travel = (r["steps"] * r["dt"] * i["velocity"] if r.get("steps") is not None
+              else i["travel"])
     if r["transient"] >= travel:
         raise ConfigError(f"run.transient ({r['transient']} m) must be shorter than the "
                           f"intruder's travel ({travel:.4g} m): nothing would be averaged")
@@ -252,13 +257,40 @@ def validate(config: dict) -> dict:
                                   + ", ".join(SCHEMA[table]))
             _check_key(table, name, value)
             kind = SCHEMA[table][name].kind
-            if kind == "float" or (kind == "float|list" and not isinstance(value, list)):
-                value = float(value)  # 3 and 3.0 are the same length (and the same store key)
-            elif kind == "float|list":
-                value = [float(v) for v in value]
+            if kind == "float":
+                # 3 and 3.0 are the same length (and the same store key)
+                value = [float(v) for v in value] if isinstance(value, list) else float(value)
             full[table][name] = value
-    _check_relations(full)
+    for _, member in members(full):
+        _check_relations(member)
     return full
+
+
+def scan_axes(config: dict) -> dict[str, list]:
+    """The list-valued keys of a config, `{"table.key": [values]}`, in schema order."""
+    return {f"{table}.{name}": config[table][name]
+            for table, keys in SCHEMA.items() for name in keys
+            if isinstance(config.get(table, {}).get(name), list)}
+
+
+def members(config: dict) -> list[tuple[dict, dict]]:
+    """The runs of a scan: one per combination of the list-valued keys' values (their
+    Cartesian product, the first key varying slowest).
+
+    **Returns:** `[(varied, member_config)]`: `varied` maps `"table.key"` to the member's
+    value; `member_config` is the config with those keys set (a config without lists is
+    one member, itself).
+    """
+    axes = scan_axes(config)
+    out = []
+    for values in itertools.product(*axes.values()):
+        member = copy.deepcopy(config)
+        varied = dict(zip(axes, values, strict=True))
+        for dotted, value in varied.items():
+            table, name = dotted.split(".")
+            member[table][name] = value
+        out.append((varied, member))
+    return out
 
 
 def parse_override(text: str) -> tuple[str, str, Any]:

@@ -135,6 +135,12 @@ def check_config(config: dict) -> None:
     """What can be checked of a run's config before anything is built: one velocity, and the
     time step against the shortest collision of the smallest grains the config can make
     (for a `packing.file` the check is repeated on its atoms)."""
+    axes = [k for k, v in cfg.scan_axes(config).items()
+            if not (k == "intruder.velocity" and len(v) == 1)]
+    if axes:
+        raise cfg.ConfigError(
+            f"{', '.join(axes)} {'is a list' if len(axes) == 1 else 'are lists'}: a list is a "
+            "scan (`jaxgran scan`); `jaxgran run` takes one value")
     v = velocity_of(config)
     step_count(config)
     g, s = config["grains"], config["system"]
@@ -565,6 +571,8 @@ def _json(summary: dict) -> str:
             return None
         if isinstance(v, dict):
             return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
         return v
 
     return json.dumps(clean(summary), indent=2, allow_nan=False)

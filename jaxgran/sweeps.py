@@ -1,0 +1,336 @@
+"""Scans: a config whose keys hold lists becomes one member per combination of values, run as
+batches (`batch.simulate_batch`), with one output folder per member and a scan table.
+
+    scan(config, out_dir) -> rows of scan.csv
+
+The scan folder holds:
+
+- `NNN_key=value.../`: each member's folder, as a single run writes it (SPEC §6:
+  `config.toml`, `summary.json`, `timeseries.csv`, plus `packing.data` and `drag.png`);
+- `scan.csv`: a row per member (the varied keys, drag mean and error, N_c, steps, folder);
+- `scan.json`: the fits of `F_D = F_0 + c V^2` and of a power law `F_D ~ V^n` over
+  `V > 0.01 m/s`, one per series (members that differ only in velocity), with uncertainties;
+- `drag_vs_velocity.png`: the drag against V on log axes with the fits.
+
+Members share a batch when their particle counts, `run.dt` and `run.sample_every` agree
+(velocities, mu, kn, intruder diameters ... on one packing; seeds and dumbbell fractions make
+other packings and, with other particle counts, other batches). Within a batch every member
+runs its own number of steps (the same travel at its own speed) and leaves the batch when done
+(`batch.py`). Scans write no trajectory frames and no checkpoints: a killed scan is rerun.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from pathlib import Path
+
+import jax
+import numpy as np
+
+from . import config as cfg
+from . import experiment
+from .batch import simulate_batch, stack
+from .lammps_data import write_data
+from .store import packing_key
+from .systems import from_atoms
+
+__all__ = ["fit_power_law", "fit_quadratic", "group_members", "plan", "scan", "write_scan"]
+
+#: columns of scan.csv after the varied keys
+SCAN_COLUMNS = ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
+                "n_grains", "wall_time_s", "batch", "error", "folder")
+
+
+def member_name(index: int, varied: dict) -> str:
+    """Folder name of a member: `003_velocity=0.1_mu=0.5`."""
+    parts = [f"{dotted.split('.')[1]}={value:g}" for dotted, value in varied.items()]
+    return "_".join([f"{index:03d}", *parts])
+
+
+def plan(config: dict) -> list[tuple[dict, dict]]:
+    """The members of a scan, each checked as a run's config would be (before anything is
+    built). **Returns:** `cfg.members(config)`. **Raises:** `cfg.ConfigError` naming the member."""
+    members = cfg.members(config)
+    for varied, member in members:
+        try:
+            experiment.check_config(member)
+        except cfg.ConfigError as err:
+            where = ", ".join(f"{k} = {v:g}" for k, v in varied.items())
+            raise cfg.ConfigError(f"scan member {where}: {err}") from None
+    return members
+
+
+def group_members(prepared: list[dict]) -> list[list[int]]:
+    """Members that can share a batch: equal static shapes, `run.dt` and `run.sample_every`."""
+    groups: dict = {}
+    for k, p in enumerate(prepared):
+        leaves, treedef = jax.tree_util.tree_flatten((p["system"], p["state"]))
+        run = p["config"]["run"]
+        key = (treedef, tuple(np.shape(x) for x in leaves), run["dt"], run["sample_every"])
+        groups.setdefault(key, []).append(k)
+    return list(groups.values())
+
+
+def _prepare(members, say) -> list[dict]:
+    prepared, atoms_of = [], {}
+    for varied, member in members:
+        # one packing per packing config (the store does this too; this also covers
+        # packing.store = "none")
+        key = (member["packing"]["file"], packing_key(member))
+        if key not in atoms_of:
+            atoms_of[key] = experiment.initial_atoms(member, say)
+        atoms, source = atoms_of[key]
+        v = experiment.velocity_of(member)
+        system, state, _ = from_atoms(atoms, member["grains"]["areal_density"],
+                                      member["grains"]["inertia"], intruder_velocity=v)
+        params = experiment.contact_params(member)
+        warning = experiment.check_time_step(system, params, member["run"]["dt"], v)
+        if warning:
+            say(warning)
+        prepared.append(dict(varied=varied, config=member, atoms=atoms, source=source,
+                             system=system, state=state, params=params,
+                             steps=experiment.step_count(member)))
+    return prepared
+
+
+def scan(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
+         devices=None) -> list[dict]:
+    """Run every member of a scan config into `out_dir` (default `output.dir`).
+
+    **Returns:** the rows of `scan.csv` (dicts). A member stopped by a guard keeps its
+    folder with what it measured, and its row carries the error.
+    """
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    members = plan(config)
+    folder = Path(out_dir or config["output"]["dir"])
+    folder.mkdir(parents=True, exist_ok=True)
+    prepared = _prepare(members, say)
+    groups = group_members(prepared)
+    say(f"jaxgran scan: {len(members)} members in {len(groups)} batch(es) -> {folder}")
+    rows: list[dict | None] = [None] * len(prepared)
+    for number, group in enumerate(groups):
+        for k, summary in zip(group, _run_group([prepared[k] for k in group], folder, group,
+                                                devices, say), strict=True):
+            rows[k] = _row(prepared[k], summary, number, folder / member_name(
+                k, prepared[k]["varied"]))
+    write_scan(folder, rows, list(cfg.scan_axes(config)))
+    return rows
+
+
+def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say) -> list:
+    first = group[0]["config"]
+    dt, sample_every = first["run"]["dt"], first["run"]["sample_every"]
+    limits = [p["config"]["run"]["max_overlap"] for p in group]
+
+    def guard(k, piece):
+        try:
+            experiment._check_overlap(limits[k], piece)
+        except experiment.RunError as err:
+            return str(err)
+        return ""
+
+    last = [-math.inf]
+    t0 = time.perf_counter()
+
+    def progress(done, total):
+        now = time.perf_counter()
+        if now - last[0] >= 5.0 or np.all(done == total):
+            last[0] = now
+            say(f"  {100 * done.sum() / total.sum():5.1f}% of {total.sum()} member-steps, "
+                f"{len(group)} members, {now - t0:.0f} s")
+
+    for p, k in zip(group, indices, strict=True):
+        member_folder = folder / member_name(k, p["varied"])
+        member_folder.mkdir(parents=True, exist_ok=True)
+        cfg.save(dict(p["config"], output=dict(p["config"]["output"], dir=str(member_folder))),
+                 member_folder / "config.toml")
+        write_data(member_folder / "packing.data", p["atoms"],
+                   p["config"]["grains"]["areal_density"])
+    results = simulate_batch(stack([p["state"] for p in group]),
+                             stack([p["system"] for p in group]),
+                             stack([p["params"] for p in group]), dt,
+                             [p["steps"] for p in group], sample_every=sample_every,
+                             observe=experiment.observer(dt), guard=guard, progress=progress,
+                             devices=devices)
+    summaries = []
+    for p, k, result in zip(group, indices, results, strict=True):
+        member_folder = folder / member_name(k, p["varied"])
+        samples = experiment._columns(result.samples) if result.samples else {}
+        experiment.write_timeseries(member_folder / "timeseries.csv", samples)
+        extra = dict(source=p["source"], scan=dict(member=k, batch_size=len(group)))
+        if result.error:
+            extra["error"] = result.error
+        # the wall time is the batch's until this member left it, shared with the others
+        summary = experiment.summarize(p["config"], samples, p["system"].n_grains, p["steps"],
+                                       result.wall_time_s, extra)
+        (member_folder / "summary.json").write_text(experiment._json(summary))
+        if samples:
+            experiment._plot_drag(member_folder, samples, p["config"])
+        summaries.append(summary)
+    return summaries
+
+
+def _row(p: dict, summary: dict, batch_number: int, member_folder: Path) -> dict:
+    row = dict(p["varied"])
+    for name in SCAN_COLUMNS:
+        row[name] = summary.get(name, "")
+    row.update(batch=batch_number, error=summary.get("error", ""), folder=member_folder.name)
+    return row
+
+
+# --------------------------------------------------------------------------------------------
+# fits
+
+
+def fit_quadratic(velocity, drag, error=None) -> dict:
+    """Weighted least squares of `F_D = F_0 + c V^2`.
+
+    Weights `1/error^2` when every error is finite and positive (uncertainties from the
+    covariance, as given errors); otherwise unweighted with the scatter as the error.
+    **Returns:** `F0`, `F0_err`, `c`, `c_err`, `chi2_per_dof`, `points`.
+    """
+    v, f = np.asarray(velocity, float), np.asarray(drag, float)
+    design = np.stack([np.ones_like(v), v * v], axis=1)
+    return _linear_fit(design, f, error, ("F0", "c"))
+
+
+def fit_power_law(velocity, drag, error=None, v_min: float = 0.01) -> dict:
+    """Least squares of `log F_D = log A + n log V` over `V > v_min` (and `F_D > 0`).
+
+    **Returns:** `exponent`, `exponent_err`, `log_A`, `log_A_err`, `chi2_per_dof`, `points`
+    (NaN values with fewer than two points).
+    """
+    v, f = np.asarray(velocity, float), np.asarray(drag, float)
+    e = None if error is None else np.asarray(error, float)
+    keep = (v > v_min) & (f > 0) & np.isfinite(f)
+    design = np.stack([np.ones(keep.sum()), np.log(v[keep])], axis=1)
+    log_error = None if e is None else e[keep] / f[keep]
+    out = _linear_fit(design, np.log(f[keep]), log_error, ("log_A", "exponent"))
+    out["v_min"] = v_min
+    return out
+
+
+def _linear_fit(design, y, error, names) -> dict:
+    n, p = design.shape
+    out = {"points": int(n)}
+    if n < p:
+        for name in names:
+            out[name] = out[name + "_err"] = float("nan")
+        out["chi2_per_dof"] = float("nan")
+        return out
+    weighted = error is not None and np.all(np.isfinite(error)) and np.all(np.asarray(error) > 0)
+    w = 1.0 / np.asarray(error, float) ** 2 if weighted else np.ones(n)
+    normal = design.T @ (w[:, None] * design)
+    coef = np.linalg.solve(normal, design.T @ (w * y))
+    residual = y - design @ coef
+    dof = n - p
+    chi2 = float(np.sum(w * residual**2))
+    cov = np.linalg.inv(normal)
+    if not weighted:
+        cov = cov * (chi2 / dof if dof > 0 else float("nan"))
+    for name, value, var in zip(names, coef, np.diag(cov), strict=True):
+        out[name] = float(value)
+        out[name + "_err"] = float(np.sqrt(var))
+    out["chi2_per_dof"] = chi2 / dof if dof > 0 else float("nan")
+    out["weighted"] = bool(weighted)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the scan's own files
+
+
+def _series(rows: list[dict], axes: list[str]) -> dict[tuple, list[dict]]:
+    """Rows grouped by the varied keys other than the velocity."""
+    others = [a for a in axes if a != "intruder.velocity"]
+    series: dict = {}
+    for row in rows:
+        series.setdefault(tuple((a, row[a]) for a in others), []).append(row)
+    return series
+
+
+def write_scan(folder: Path, rows: list[dict], axes: list[str]) -> None:
+    """`scan.csv`, `scan.json` (fits per series) and `drag_vs_velocity.png`."""
+    columns = list(axes) + list(SCAN_COLUMNS)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({c: ("" if row.get(c) is None else row.get(c, "")) for c in columns})
+    experiment._atomic_write(folder / "scan.csv", text.getvalue())
+    fits = []
+    for key, members in _series(rows, axes).items():
+        good = [r for r in members if not r["error"] and _finite(r["drag_mean"])]
+        v = [r["velocity"] for r in good]
+        f = [r["drag_mean"] for r in good]
+        e = [r["drag_err"] for r in good]
+        fits.append(dict(series=dict(key), members=len(members), fitted=len(good),
+                         quadratic=fit_quadratic(v, f, e), power_law=fit_power_law(v, f, e)))
+    summary = dict(members=len(rows), axes=axes, fits=fits,
+                   failed=[r["folder"] for r in rows if r["error"]])
+    experiment._atomic_write(folder / "scan.json", experiment._json(summary))
+    _plot_scan(folder, rows, axes, fits)
+
+
+def _finite(x) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x)
+
+
+def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    for (key, members), fit in zip(_series(rows, axes).items(), fits, strict=True):
+        good = [r for r in members if not r["error"] and _finite(r["drag_mean"])
+                and r["drag_mean"] > 0]
+        if not good:
+            continue
+        v = np.array([r["velocity"] for r in good])
+        f = np.array([r["drag_mean"] for r in good])
+        e = np.array([r["drag_err"] if _finite(r["drag_err"]) else 0.0 for r in good])
+        label = ", ".join(f"{a.split('.')[1]} = {val:g}" for a, val in key) or "drag"
+        n = fit["power_law"]["exponent"]
+        if math.isfinite(n):
+            label += f" (n = {n:.2f} +- {fit['power_law']['exponent_err']:.2f})"
+        line = ax.errorbar(v, f, yerr=e, fmt="o", ms=4, capsize=2, label=label)
+        q = fit["quadratic"]
+        if math.isfinite(q["c"]) and len(v) > 1:
+            grid = np.geomspace(v.min(), v.max(), 50)
+            ax.plot(grid, q["F0"] + q["c"] * grid**2, color=line[0].get_color(), lw=0.8,
+                    ls="--")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("intruder velocity V (m/s)")
+    ax.set_ylabel("drag F_D (N)")
+    ax.set_title("drag against velocity (dashed: F_0 + c V^2)", fontsize=9)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = folder / "drag_vs_velocity.png.tmp.png"
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(folder / "drag_vs_velocity.png")
+
+
+def read_scan(folder: str | Path) -> list[dict]:
+    """The rows of a scan folder's `scan.csv` (numbers as floats)."""
+    with open(Path(folder) / "scan.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    for row in rows:
+        for k, v in row.items():
+            try:
+                row[k] = float(v)
+            except (TypeError, ValueError):
+                pass
+    return rows
+
+
+def scan_summary(folder: str | Path) -> dict:
+    return json.loads((Path(folder) / "scan.json").read_text())

@@ -1,0 +1,152 @@
+"""Scans as batches (issue 6): a batched scan equals separate runs member by member, the batch
+axis sharded over two host devices equals the unsharded batch, and the scan's table and fits."""
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from jaxgran import config as cfg
+from jaxgran import experiment, sweeps
+from jaxgran.lammps_data import write_data
+from jaxgran.packing import random_insertion
+
+# the small system of test_experiment (167 grains), so compiled single-run chunks are shared
+SMALL = ["system.lx=0.2", "system.h=0.08", "intruder.diameter=0.03", "run.sample_every=100",
+         "run.transient=0", "packing.store=none"]
+# two speeds over the same travel: 4000 and 2000 steps, so the faster member leaves the batch
+SCAN = ["intruder.velocity=[0.25, 0.5]", "intruder.travel=0.002"]
+
+
+@pytest.fixture(scope="module")
+def packing_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("packing") / "loose.data"
+    write_data(path, random_insertion(0.2, 0.08, 0.45, 0.5, intruder_diameter=0.03, seed=3))
+    return path
+
+
+def scan_config(packing_file, *more):
+    return cfg.load(overrides=SMALL + SCAN + [f'packing.file="{packing_file}"', *more])
+
+
+@pytest.fixture(scope="module")
+def scanned(packing_file, tmp_path_factory):
+    folder = tmp_path_factory.mktemp("scan")
+    rows = sweeps.scan(scan_config(packing_file), folder, quiet=True)
+    return folder, rows
+
+
+def test_a_batched_scan_equals_separate_runs(packing_file, scanned, tmp_path):
+    folder, rows = scanned
+    assert [r["steps"] for r in rows] == [4000, 2000]
+    for row, v in zip(rows, (0.25, 0.5), strict=True):
+        single = cfg.load(overrides=SMALL + [f'packing.file="{packing_file}"',
+                                             f"intruder.velocity={v}", "intruder.travel=0.002"])
+        experiment.run(single, tmp_path / f"single_{v}", quiet=True)
+        a = experiment.read_timeseries(tmp_path / f"single_{v}" / "timeseries.csv")
+        b = experiment.read_timeseries(folder / row["folder"] / "timeseries.csv")
+        assert np.array_equal(a["step"], b["step"])
+        assert np.array_equal(a["n_contacts"], b["n_contacts"])
+        assert np.array_equal(a["x_intruder"], b["x_intruder"])
+        scale = max(np.abs(a["drag"]).max(), 1e-3)
+        for name in ("drag", "intruder_fx", "intruder_fy"):
+            # the lists may be rebuilt at other steps in a batch: sums in another order
+            np.testing.assert_allclose(b[name], a[name], rtol=0, atol=1e-9 * scale)
+        assert np.abs(a["drag"]).max() > 0  # the intruder did touch grains
+
+
+def test_member_folders_have_the_run_contract_and_the_scan_table_its_rows(scanned):
+    folder, rows = scanned
+    table = sweeps.read_scan(folder)
+    assert [r["intruder.velocity"] for r in table] == [0.25, 0.5]
+    for row in rows:
+        member = folder / row["folder"]
+        summary = json.loads((member / "summary.json").read_text())
+        for key in ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
+                    "n_grains", "wall_time_s", "particle_steps_per_s"):
+            assert key in summary
+        assert cfg.load(member / "config.toml")["intruder"]["velocity"] == row["velocity"]
+        assert summary["drag_mean"] == pytest.approx(row["drag_mean"], rel=1e-15)
+    assert (folder / "drag_vs_velocity.png").stat().st_size > 1000
+    assert json.loads((folder / "scan.json").read_text())["fits"][0]["fitted"] == 2
+
+
+def test_sharded_over_two_host_devices_equals_unsharded(packing_file, tmp_path):
+    script = textwrap.dedent(f"""
+        import jax, numpy as np
+        from jaxgran import config as cfg, experiment, sweeps
+        assert len(jax.devices()) == 2, jax.devices()
+        config = cfg.load(overrides={SMALL + SCAN + [f'packing.file="{packing_file}"']!r})
+        out = {{}}
+        for name, devices in (("one", jax.devices()[:1]), ("two", jax.devices())):
+            rows = sweeps.scan(config, {str(tmp_path)!r} + "/" + name, quiet=True,
+                               devices=devices)
+            out[name] = [experiment.read_timeseries({str(tmp_path)!r} + "/" + name + "/"
+                                                    + r["folder"] + "/timeseries.csv")
+                         for r in rows]
+        worst = 0.0
+        for a, b in zip(out["one"], out["two"], strict=True):
+            for k in ("step", "n_contacts", "x_intruder"):
+                assert np.array_equal(a[k], b[k]), k
+            scale = max(np.abs(a["drag"]).max(), 1e-3)
+            for k in ("drag", "intruder_fx", "intruder_fy"):
+                worst = max(worst, np.abs(a[k] - b[k]).max() / scale)
+        print("relative difference", worst)
+    """)
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          env=env, timeout=900)
+    assert done.returncode == 0, done.stderr[-3000:]
+    # one member per device compiles to other vector code than two members on one device:
+    # sums may round differently, nothing more
+    worst = float(done.stdout.split("relative difference")[-1])
+    print("sharded vs unsharded, largest drag difference relative to the largest drag:", worst)
+    assert worst < 1e-10
+
+
+def test_a_list_in_any_numeric_key_is_a_scan_axis():
+    config = cfg.load(overrides=["intruder.velocity=[0.1, 0.2]", "contact.mu=[0, 0.5]"])
+    members = cfg.members(config)
+    assert [m[0] for m in members] == [
+        {"contact.mu": 0.0, "intruder.velocity": 0.1},
+        {"contact.mu": 0.0, "intruder.velocity": 0.2},
+        {"contact.mu": 0.5, "intruder.velocity": 0.1},
+        {"contact.mu": 0.5, "intruder.velocity": 0.2}]
+    assert members[3][1]["contact"]["mu"] == 0.5
+    with pytest.raises(cfg.ConfigError, match=r"contact.mu, intruder.velocity are lists"):
+        experiment.check_config(config)
+    with pytest.raises(cfg.ConfigError, match=r"contact.mu must be a number in \[0, 10\]"):
+        cfg.load(overrides=["contact.mu=[0, -1]"])
+    # relations are checked for each member
+    with pytest.raises(cfg.ConfigError, match=r"intruder.diameter \(0.5 m\)"):
+        cfg.load(overrides=["intruder.diameter=[0.03, 0.5]"])
+
+
+def test_a_scan_member_with_a_bad_time_step_is_named_before_anything_runs():
+    config = cfg.load(overrides=["contact.kn=[2e9, 2e13]"])
+    with pytest.raises(cfg.ConfigError, match=r"scan member contact.kn = 2e\+13: run.dt"):
+        sweeps.plan(config)
+
+
+def test_quadratic_fit_recovers_exact_coefficients():
+    v = np.array([0.01, 0.03, 0.1, 0.25])
+    fit = sweeps.fit_quadratic(v, 0.4 + 7.0 * v**2, np.full(4, 0.01))
+    assert fit["F0"] == pytest.approx(0.4, rel=1e-12)
+    assert fit["c"] == pytest.approx(7.0, rel=1e-12)
+    assert fit["chi2_per_dof"] == pytest.approx(0.0, abs=1e-18)
+    assert 0 < fit["c_err"] < 1
+
+
+def test_power_law_fit_uses_only_speeds_above_v_min():
+    v = np.array([0.001, 0.005, 0.02, 0.05, 0.1, 0.25])
+    drag = np.where(v > 0.01, 3.0 * v**2, 0.5)  # quasi-static plateau below 0.01 m/s
+    fit = sweeps.fit_power_law(v, drag, 0.05 * drag)
+    assert fit["points"] == 4
+    assert fit["exponent"] == pytest.approx(2.0, rel=1e-12)
+    assert np.exp(fit["log_A"]) == pytest.approx(3.0, rel=1e-12)
+    few = sweeps.fit_power_law(v[:3], drag[:3])
+    assert few["points"] == 1 and np.isnan(few["exponent"])
