@@ -2,6 +2,7 @@
 
     jaxgran run [CONFIG] [--set table.key=value ...] [--out DIR] [--quiet]
     jaxgran scan [CONFIG] [--set table.key=[v1, v2, ...] ...] [--out DIR] [--quiet]
+    jaxgran sweep CONFIG [CONFIG ...] [--set ...] --out DIR [--cluster local|tcp://HOST:PORT]
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
@@ -74,6 +75,23 @@ def scan(config: dict, args) -> int:
     return 1 if any(row["error"] for row in rows) else 0
 
 
+def sweep(args, parser) -> int:
+    from .sweeps import sweep as run_sweep
+
+    try:
+        configs = [load_config(path, args.set) for path in args.configs]
+        rows = run_sweep(configs, args.out, cluster=args.cluster, retries=args.retries,
+                         workers=args.workers)
+    except ConfigError as err:
+        parser.error(str(err))
+    failed = [row for row in rows if row.get("error")]
+    print(f"{len(rows)} members in {len(args.configs)} scans, {len(failed)} failed; table "
+          f"{args.out}/sweep.csv")
+    for row in failed:
+        print(f"  scan {row['scan']}: {row['error'][:200]}", file=sys.stderr)
+    return 1 if failed else 0
+
+
 def resume(args) -> int:
     from .experiment import RunError
     from .experiment import resume as resume_experiment
@@ -144,6 +162,20 @@ def main(argv=None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter)
     _config_arguments(p)
     p.add_argument("--out", help="scan folder (default: output.dir)")
+    p = sub.add_parser(
+        "sweep", help="run several scan configs, here or on a Dask cluster, into one table",
+        description="Each CONFIG is a scan (see jaxgran scan) run into OUT/scan_NNN/. "
+        "Without --cluster the scans run here one after another; --cluster local starts a "
+        "Dask LocalCluster on this machine; --cluster tcp://HOST:PORT uses an existing Dask "
+        "scheduler (workers need jaxgran installed and OUT on a shared file system). A scan "
+        "that fails is retried (--retries) and then reported in sweep.csv, member by member.")
+    p.add_argument("configs", nargs="+", help="TOML scan configs")
+    p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
+                   help="override one entry of every config (repeatable)")
+    p.add_argument("--out", required=True, help="sweep folder")
+    p.add_argument("--cluster", help="'local' or a Dask scheduler address (default: none)")
+    p.add_argument("--workers", type=int, default=2, help="workers of --cluster local")
+    p.add_argument("--retries", type=int, default=1, help="reruns of a failed scan")
     p = sub.add_parser("plot", help="make the figures of an existing output folder")
     p.add_argument("dir", help="the run's output folder")
     p = sub.add_parser("resume", help="continue an interrupted run in its own folder")
@@ -161,6 +193,8 @@ def main(argv=None) -> int:
     p.add_argument("--no-store", action="store_true",
                    help="neither read nor write the packing store")
     args = parser.parse_args(argv)
+    if args.command == "sweep":
+        return sweep(args, parser)
     if args.command == "resume":
         return resume(args)
     if args.command == "plot":

@@ -38,7 +38,8 @@ from .lammps_data import write_data
 from .store import packing_key
 from .systems import from_atoms
 
-__all__ = ["fit_power_law", "fit_quadratic", "group_members", "plan", "scan", "write_scan"]
+__all__ = ["fit_power_law", "fit_quadratic", "group_members", "plan", "read_scan", "scan",
+           "sweep", "write_scan"]
 
 #: columns of scan.csv after the varied keys
 SCAN_COLUMNS = ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
@@ -334,3 +335,94 @@ def read_scan(folder: str | Path) -> list[dict]:
 
 def scan_summary(folder: str | Path) -> dict:
     return json.loads((Path(folder) / "scan.json").read_text())
+
+
+# --------------------------------------------------------------------------------------------
+# sweeps larger than one machine: whole scans dispatched to Dask distributed
+
+
+def _scan_task(config: dict, folder: str) -> list[dict]:
+    """One scan, as a task (module level, so that Dask can send it to another process)."""
+    return scan(config, folder, quiet=True)
+
+
+def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
+          retries: int = 1, workers: int = 2) -> list[dict]:
+    """Run a list of scan configs (each one or more batches) and gather one table.
+
+    **Arguments:**
+    - `configs`: resolved configs (list-valued keys allowed); scan `k` writes into
+      `out_dir/scan_NNN/`.
+    - `cluster`: `None` runs the scans here, one after another (no server); `"local"` starts a
+      Dask `LocalCluster` of `workers` processes on this machine; an address such as
+      `"tcp://scheduler:8786"` sends the scans to that existing Dask scheduler (its workers
+      need jaxgran installed and `out_dir` on a shared file system).
+    - `retries`: a scan that raises is run again up to this many times (Dask's own retries on
+      a cluster); after that each of its members is reported with the error.
+
+    **Returns:** the rows of `sweep.csv` (a `scan` column, then each scan's `scan.csv` rows).
+    """
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    for config in configs:
+        plan(config)  # every member of every scan checked before anything runs
+    targets = [str(folder / f"scan_{k:03d}") for k in range(len(configs))]
+    if cluster is None:
+        outcomes = [_in_process(config, target, retries)
+                    for config, target in zip(configs, targets, strict=True)]
+    else:
+        outcomes = _on_dask(configs, targets, cluster, retries, workers)
+    rows = []
+    for k, (config, outcome) in enumerate(zip(configs, outcomes, strict=True)):
+        if isinstance(outcome, BaseException):
+            # the scan failed: one row per member it should have run, with the error
+            for varied, _ in cfg.members(config):
+                rows.append(dict(scan=k, **varied, error=f"{type(outcome).__name__}: "
+                                                         f"{outcome}"))
+        else:
+            rows.extend(dict(scan=k, **row) for row in outcome)
+    _write_sweep(folder / "sweep.csv", rows)
+    return rows
+
+
+def _in_process(config: dict, target: str, retries: int):
+    for attempt in range(retries + 1):
+        try:
+            return _scan_task(config, target)
+        except Exception as err:  # noqa: BLE001 - reported in the table, never lost
+            if attempt == retries:
+                return err
+    raise AssertionError("unreachable")
+
+
+def _on_dask(configs, targets, cluster: str, retries: int, workers: int) -> list:
+    from distributed import Client, LocalCluster, wait
+
+    local = None
+    if cluster == "local":
+        # one thread per worker: JAX already uses the cores a worker process has
+        local = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                             dashboard_address=None)
+        client = Client(local)
+    else:
+        client = Client(cluster)
+    try:
+        futures = [client.submit(_scan_task, config, target, retries=retries, pure=False)
+                   for config, target in zip(configs, targets, strict=True)]
+        wait(futures)
+        return [f.exception() if f.status == "error" else f.result() for f in futures]
+    finally:
+        client.close()
+        if local is not None:
+            local.close()
+
+
+def _write_sweep(path: Path, rows: list[dict]) -> None:
+    columns: list[str] = []
+    for row in rows:
+        columns.extend(c for c in row if c not in columns)
+    text = io.StringIO()
+    writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n", restval="")
+    writer.writeheader()
+    writer.writerows(rows)
+    experiment._atomic_write(path, text.getvalue())

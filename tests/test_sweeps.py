@@ -150,3 +150,32 @@ def test_power_law_fit_uses_only_speeds_above_v_min():
     assert np.exp(fit["log_A"]) == pytest.approx(3.0, rel=1e-12)
     few = sweeps.fit_power_law(v[:3], drag[:3])
     assert few["points"] == 1 and np.isnan(few["exponent"])
+
+
+def test_a_sweep_on_a_local_dask_cluster_gives_the_in_process_table(packing_file, tmp_path):
+    one = cfg.load(overrides=SMALL + [f'packing.file="{packing_file}"',
+                                      "intruder.velocity=[0.25, 0.5]", "intruder.travel=0.0008"])
+    two = cfg.load(overrides=SMALL + [f'packing.file="{packing_file}"',
+                                      "intruder.velocity=0.5", "intruder.travel=0.0008",
+                                      "contact.mu=0"])
+    here = sweeps.sweep([one, two], tmp_path / "here")
+    there = sweeps.sweep([one, two], tmp_path / "there", cluster="local", workers=1)
+    assert len(here) == len(there) == 3
+    for a, b in zip(here, there, strict=True):
+        assert not a["error"] and not b["error"]
+        for key in ("scan", "intruder.velocity", "drag_mean", "drag_err", "contacts_mean",
+                    "steps", "n_grains", "folder"):
+            assert a.get(key) == b.get(key), key  # the same compiled code on one machine
+    assert (tmp_path / "there" / "sweep.csv").read_text().count("\n") == 4
+
+
+def test_a_failing_scan_is_retried_and_reported_not_lost(packing_file, tmp_path):
+    doomed = tmp_path / "doomed.data"
+    doomed.write_bytes(packing_file.read_bytes())
+    bad = cfg.load(overrides=SMALL + [f'packing.file="{doomed}"', "intruder.velocity=[0.25, 0.5]",
+                                      "intruder.travel=0.0008"])
+    doomed.write_text("not a LAMMPS data file\n")  # breaks after validation, at run time
+    rows = sweeps.sweep([bad], tmp_path / "out", retries=1)
+    assert [r["intruder.velocity"] for r in rows] == [0.25, 0.5]
+    assert all(r["error"] for r in rows)
+    assert "sweep.csv" in os.listdir(tmp_path / "out")
