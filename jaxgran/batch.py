@@ -98,6 +98,12 @@ def _batch_fresh(template, states, systems, skin):
 
 
 @jax.jit
+def _all_finite(position):
+    """[B] bool: every coordinate of the member finite."""
+    return jnp.all(jnp.isfinite(position), axis=(1, 2))
+
+
+@jax.jit
 def _batch_carry(old, new, springs):
     return jax.vmap(nl.carry_springs)(old, new, springs)
 
@@ -266,8 +272,7 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
                         f"{moved:.3g} m): sample more often")
             moved_before = 0.0
             continue
-        finite = np.asarray(jax.vmap(lambda p: jnp.all(jnp.isfinite(p)))(
-            new_states.particles.position))
+        finite = np.asarray(_all_finite(new_states.particles.position))
         s_states = new_states
         samples = jax.tree_util.tree_map(np.asarray, samples)
         retire = {}
