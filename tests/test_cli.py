@@ -56,3 +56,18 @@ def test_help_lists_the_config_keys(capsys):
     text = capsys.readouterr().out
     for line in ("[system]", "  phi = 0.77", "[packing]", "  file = ''", "  checkpoint_every"):
         assert line in text
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--set", "contact.kn=[2e9, 2e13]"], "scan member contact.kn = 2e+13: run.dt"),
+    (["--set", "contact.mu=[0.5, -1]"], "contact.mu must be a number in [0, 10], got -1"),
+    (["--set", "intruder.diameter=[0.03, 0.5]"], "intruder.diameter (0.5 m) must leave room"),
+])
+def test_a_bad_scan_member_is_refused_before_anything_runs(args, message, capsys, monkeypatch):
+    from jaxgran import cli, sweeps
+
+    monkeypatch.setattr(sweeps, "scan", lambda *a, **k: pytest.fail("work was done"))
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["scan", *args])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
