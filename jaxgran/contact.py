@@ -109,7 +109,10 @@ def hertz_history(
     vtr_y = vt_y - del_x * wr
 
     # Normal force: F_n = polyhertz (k_n xi - m_eff gamma_n v_n), along del (ccel * del).
-    polyhertz = jnp.sqrt(overlap * (radius_i * radius_j) / radsum)
+    # sqrt of a safe argument where not touching: d sqrt(x)/dx is infinite at 0, and
+    # 0 * inf in the backward pass would be NaN
+    polyhertz = jnp.where(touching, jnp.sqrt(jnp.where(
+        touching, overlap * (radius_i * radius_j) / radsum, 1.0)), 0.0)
     damp = m_eff * params.gamma_n * vnnr * rsqinv
     ccel = polyhertz * (params.kn * overlap * rinv - damp)
 
@@ -127,7 +130,7 @@ def hertz_history(
     damp_t = m_eff * params.gamma_t
     fs_x = -polyhertz * (params.kt * spring_x + damp_t * vtr_x)
     fs_y = -polyhertz * (params.kt * spring_y + damp_t * vtr_y)
-    fs = jnp.sqrt(fs_x * fs_x + fs_y * fs_y)
+    fs = _norm(fs_x, fs_y)
     fn = params.mu * jnp.abs(ccel * r)
     sliding = fs > fn
     ratio = fn / jnp.where(sliding, fs, 1.0)
@@ -156,6 +159,13 @@ def hertz_history(
         touching=touching,
         normal_force=jnp.where(touching, ccel * r, zero),
     )
+
+
+def _norm(x, y):
+    """`sqrt(x^2 + y^2)` with a finite gradient (zero) at the origin."""
+    square = x * x + y * y
+    positive = square > 0.0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, square, 1.0)), 0.0)
 
 
 def hertz_energy(overlap, reduced_radius, kn):

@@ -1,0 +1,194 @@
+"""Gradients of windowed time averages (the mean drag first) with respect to physical
+parameters and to the initial state, by `jax.grad` through the time loop.
+
+    value, grads = drag_gradient(state, system, params, dt, n_chunks, chunk_steps,
+                                 sample_every, wrt=("mu", "kn"))
+
+The differentiable loop is a nested scan: an outer `lax.scan` over chunks, each chunk
+`jax.checkpoint`ed, so that the backward pass stores one state per chunk and recomputes the
+steps of one chunk at a time (memory ~ n_chunks x state + chunk_steps x state, instead of
+every step's state). Each chunk starts by rebuilding the contact lists at the current
+positions (fixed capacities, springs carried by pair), which makes the lists' per-pair
+constants (masses, radii) functions of the parameters too. The rebuild's integer outputs
+(which pairs are candidates) are piecewise constant in the parameters: their derivative is
+zero almost everywhere, which is the right derivative of a trajectory on which no candidate
+set changes discontinuously (the skin guarantees that every contact is in the lists). After
+the forward pass the largest displacement from each chunk's lists (it must stay below
+`skin / 2`) and the lists' overflow bits are checked; a gradient computed on lists that may
+have missed a contact is refused, not returned.
+
+The non-smooth parts of the model and how they are handled:
+
+- *Contact opening* (overlap -> 0): the Hertz factor `sqrt(overlap)` is evaluated on a safe
+  argument where pairs do not touch (`contact.hertz_history`), so the backward pass never
+  multiplies 0 by an infinite derivative; the force is continuous at opening
+  (`~ overlap^1.5`), its derivative too.
+- *The Coulomb cap* `|F_t| <= mu |F_n|`: a `where` between the elastic and the sliding force,
+  differentiable on either side; the norm `|F_t|` has a finite (zero) gradient at 0.
+- *Neighbor rebuilds*: see above (inside the loop, integer parts carry no gradient).
+- *The averaging window's start* (`run.transient`): a fixed mask of samples; it does not move
+  with V.
+
+Parameters (`wrt`): the contact law's `mu`, `kn`, `kt`, `gamma_n`, `gamma_t`; the intruder's
+velocity `V` and diameter `D` (its mass follows `rho_A pi D^2 / 4`); the areal density
+`rho_A` (every mass and moment of inertia scales with it). Changing V at a window that does
+not start at t = 0 keeps the intruder's current position (its origin moves instead).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import neighbors as nl
+from .contact import ContactParams
+from .integrate import evaluate_forces, step
+from .intruder import drag as drag_of
+from .neighbors import max_displacement_sq
+from .state import State, System, replace
+
+__all__ = ["PARAMETERS", "apply_parameters", "drag_gradient", "parameter_values",
+           "window_mean_drag"]
+
+#: the continuous parameters a gradient can be taken with respect to
+PARAMETERS = ("mu", "kn", "kt", "gamma_n", "gamma_t", "V", "D", "rho_A")
+_CONTACT = ("mu", "kn", "kt", "gamma_n", "gamma_t")
+
+
+def parameter_values(state: State, system: System, params: ContactParams,
+                     areal_density: float) -> dict:
+    """The current value of every parameter in `PARAMETERS`."""
+    out = {name: float(getattr(params, name)) for name in _CONTACT}
+    out["V"] = float(state.intruder.velocity[0])
+    out["D"] = 2.0 * float(system.intruder_radius)
+    out["rho_A"] = float(areal_density)
+    return out
+
+
+def apply_parameters(theta: dict, state: State, system: System, params: ContactParams,
+                     base: dict, dt):
+    """State, system and contact parameters with the values of `theta` (a dict of some of
+    `PARAMETERS`, traced or not); `base` holds the values they replace (`parameter_values`).
+
+    **Returns:** `(state, system, params)`.
+    """
+    params = replace(params, **{k: theta[k] for k in _CONTACT if k in theta})
+    if "rho_A" in theta:
+        scale = theta["rho_A"] / base["rho_A"]
+        system = replace(system, mass=system.mass * scale,
+                         contact_mass=system.contact_mass * scale,
+                         disk_inertia=system.disk_inertia * scale,
+                         body_mass=system.body_mass * scale,
+                         body_inertia=system.body_inertia * scale,
+                         intruder_mass=system.intruder_mass * scale)
+    if "D" in theta:
+        ratio = theta["D"] / base["D"]
+        system = replace(system, intruder_radius=system.intruder_radius * ratio,
+                         intruder_mass=system.intruder_mass * ratio * ratio)
+    if "V" in theta:
+        intruder = state.intruder
+        velocity = intruder.velocity.at[0].set(theta["V"])
+        # keep the current position: x = origin + V t at t = step dt
+        origin = intruder.position - velocity * (state.step * dt)
+        state = replace(state, intruder=replace(intruder, velocity=velocity, origin=origin))
+    return state, system, params
+
+
+def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples):
+    """One chunk: rebuild the lists here, then `n_samples * sample_every` steps; returns
+    the drag summed over the masked samples and the chunk's largest displacement."""
+    state, lists = carry
+    new = nl.rebuild(lists, state, system, skin)
+    state = replace(state, springs=nl.carry_springs(lists, new, state.springs))
+    lists = new
+
+    def one_step(s, _):
+        s = step(s, system, lists, params, dt)
+        d2 = max_displacement_sq(s.particles.position, s.intruder.position, lists, system)
+        return s, d2
+
+    def one_sample(s, weight):
+        s, d2 = jax.lax.scan(one_step, s, None, length=sample_every)
+        return s, (weight * drag_of(s.intruder), jnp.max(d2))
+
+    state, (drags, moved) = jax.lax.scan(one_sample, state, mask)
+    return (state, lists), (jnp.sum(drags), jnp.max(moved), lists.overflow)
+
+
+@functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
+                                             "skin", "setup", "base_items"))
+def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
+            sample_every, skin, setup, base_items):
+    base = dict(base_items)
+    state, system, params = apply_parameters(theta, state, system, params, base, dt)
+    if setup:
+        # the lists' pair masses must be those of theta already for the setup forces
+        fresh = nl.rebuild(lists, state, system, skin)
+        state = replace(state, springs=nl.carry_springs(lists, fresh, state.springs))
+        state = evaluate_forces(state, system, fresh, params, dt, False)
+        lists = fresh
+    # recompute each chunk's steps in the backward pass instead of storing them
+    chunk = jax.checkpoint(functools.partial(_chunk, skin=skin, sample_every=sample_every,
+                                             n_samples=chunk_samples))
+    masks = mask.reshape(n_chunks, chunk_samples)
+    (state, _), (sums, moved, overflow) = jax.lax.scan(
+        lambda c, m: chunk(c, m, system, params, dt), (state, lists), masks)
+    mean = jnp.sum(sums) / jnp.maximum(jnp.sum(mask), 1.0)
+    return mean, (jnp.max(moved), jnp.any(overflow), state)
+
+
+def window_mean_drag(theta: dict, state: State, system: System, lists, params: ContactParams,
+                     base: dict, dt: float, n_chunks: int, chunk_samples: int,
+                     sample_every: int, skin: float, mask=None, setup: bool = False):
+    """The mean drag over the samples of a window (a differentiable function of `theta`).
+
+    **Arguments:**
+    - `theta`: `{name: value}` for some of `PARAMETERS`; `base` their unperturbed values.
+    - `state`, `lists`: where the window starts, lists valid there (`simulation.prepare`).
+    - `n_chunks x chunk_samples x sample_every` steps; a sample after every `sample_every`.
+    - `mask`: `[n_chunks * chunk_samples]` weights of the samples in the mean (default all 1:
+      e.g. 0 for the transient).
+    - `setup`: evaluate the initial forces first (a window that starts at step 0).
+
+    **Returns:** `(mean_drag, (largest_displacement_sq, overflow, final_state))`.
+    """
+    n = n_chunks * chunk_samples
+    mask = jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float64)
+    return _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
+                   sample_every, float(skin), bool(setup), tuple(sorted(base.items())))
+
+
+def drag_gradient(state: State, system: System, lists, params: ContactParams, dt: float,
+                  n_chunks: int, chunk_samples: int, sample_every: int, skin: float,
+                  wrt=("mu",), areal_density: float = 20.0, mask=None, setup: bool = False):
+    """Mean drag over a window and its gradient with respect to the parameters `wrt`.
+
+    **Returns:** `(value, {name: d value / d name}, final_state)`. **Raises:** `ValueError`
+    when the window's lists were not valid throughout (a particle moved more than `skin/2`
+    from a chunk's lists, or a rebuild overflowed): shorten `chunk_samples` or widen `skin`.
+    """
+    unknown = [name for name in wrt if name not in PARAMETERS]
+    if unknown:
+        raise ValueError(f"cannot differentiate with respect to {unknown}; the parameters are "
+                         f"{', '.join(PARAMETERS)}")
+    base = parameter_values(state, system, params, areal_density)
+    theta = {name: jnp.asarray(base[name], jnp.float64) for name in wrt}
+    value_and_grad = jax.value_and_grad(window_mean_drag, has_aux=True)
+    (value, (moved_sq, overflow, final)), grads = value_and_grad(
+        theta, state, system, lists, params, base, dt, n_chunks, chunk_samples, sample_every,
+        skin, mask, setup)
+    _check_lists(float(moved_sq), bool(overflow), skin)
+    return float(value), {k: float(v) for k, v in grads.items()}, final
+
+
+def _check_lists(moved_sq: float, overflow: bool, skin: float) -> None:
+    if overflow:
+        raise ValueError("a rebuild inside the gradient window overflowed the lists' "
+                         "capacities: allocate the lists with more room")
+    if moved_sq > (0.5 * skin) ** 2:
+        raise ValueError(f"a particle moved {np.sqrt(moved_sq):.3g} m from a chunk's lists "
+                         f"(more than skin/2 = {0.5 * skin:g} m), so contacts may have been "
+                         "missed: use shorter chunks or a wider skin")
