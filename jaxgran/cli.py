@@ -3,6 +3,7 @@
     jaxgran run [CONFIG] [--set table.key=value ...] [--out DIR] [--quiet]
     jaxgran scan [CONFIG] [--set table.key=[v1, v2, ...] ...] [--out DIR] [--quiet]
     jaxgran sweep CONFIG [CONFIG ...] [--set ...] --out DIR [--cluster local|tcp://HOST:PORT]
+    jaxgran sens [CONFIG] --wrt contact.mu,contact.kn [--set ...] [--out DIR] [--windows K]
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
@@ -92,6 +93,29 @@ def sweep(args, parser) -> int:
     return 1 if failed else 0
 
 
+def sens(config: dict, args) -> int:
+    from .compression import PackingError
+    from .sensitivity import sensitivity
+
+    try:
+        result = sensitivity(config, args.wrt, args.out, windows=args.windows,
+                             window_steps=args.window, quiet=args.quiet)
+    except (ConfigError, PackingError, ValueError) as err:
+        print(f"jaxgran sens: {err}", file=sys.stderr)
+        return 2
+    print(f"drag_mean = {result['drag_mean']:.6g} N over {result['steps']} steps "
+          f"({result['samples_averaged']} samples averaged)")
+    for key, entry in result["parameters"].items():
+        line = f"  d drag_mean / d {key} (= {entry['value']:g}): {entry['gradient']:.6g}"
+        if "estimate" in entry:
+            line += (f"; short-window estimate {entry['estimate']:.4g} +- "
+                     f"{entry['estimate_err']:.2g} ({entry['windows']} windows of "
+                     f"{entry['window_steps']} steps)")
+        print(line)
+    print(f"written: {args.out or config['output']['dir']}/sensitivity.json")
+    return 0
+
+
 def resume(args) -> int:
     from .experiment import RunError
     from .experiment import resume as resume_experiment
@@ -176,6 +200,20 @@ def main(argv=None) -> int:
     p.add_argument("--cluster", help="'local' or a Dask scheduler address (default: none)")
     p.add_argument("--workers", type=int, default=2, help="workers of --cluster local")
     p.add_argument("--retries", type=int, default=1, help="reruns of a failed scan")
+    p = sub.add_parser(
+        "sens", help="gradients of a run's mean drag with respect to its parameters",
+        description="jax.grad of drag_mean (the quantity and window of summary.json) with "
+        "respect to the keys of --wrt, through the whole run (exact for the discrete "
+        "trajectory; chaotic growth makes it large over long runs), and with --windows K a "
+        "short-window estimate with its standard error. Writes sensitivity.json.")
+    _config_arguments(p)
+    p.add_argument("--wrt", required=True,
+                   help="comma-separated keys: contact.mu, contact.kn, contact.kt, "
+                   "contact.gamma_n, contact.gamma_t, intruder.velocity, intruder.diameter, "
+                   "grains.areal_density")
+    p.add_argument("--out", help="output folder (default: output.dir)")
+    p.add_argument("--windows", type=int, default=0, help="short windows for the estimate")
+    p.add_argument("--window", type=int, help="steps per short window (default 10 samples)")
     p = sub.add_parser("plot", help="make the figures of an existing output folder")
     p.add_argument("dir", help="the run's output folder")
     p = sub.add_parser("resume", help="continue an interrupted run in its own folder")
@@ -217,10 +255,18 @@ def main(argv=None) -> int:
             from .sweeps import plan
 
             plan(config)  # every member checked as a run's config
+        if args.command == "sens":
+            from .experiment import check_config
+            from .sensitivity import parse_wrt
+
+            parse_wrt(args.wrt)
+            check_config(config)
     except ConfigError as err:
         parser.error(str(err))
     if args.command == "scan":
         return scan(config, args)
+    if args.command == "sens":
+        return sens(config, args)
     if args.command == "pack":
         return pack(config, args)
     return run(config, args)

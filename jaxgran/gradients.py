@@ -119,9 +119,9 @@ def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples):
 
 
 @functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
-                                             "skin", "setup", "base_items"))
+                                             "skin", "setup", "base_items", "remat"))
 def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
-            sample_every, skin, setup, base_items):
+            sample_every, skin, setup, base_items, remat=True):
     base = dict(base_items)
     state, system, params = apply_parameters(theta, state, system, params, base, dt)
     if setup:
@@ -131,8 +131,10 @@ def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_sampl
         state = evaluate_forces(state, system, fresh, params, dt, False)
         lists = fresh
     # recompute each chunk's steps in the backward pass instead of storing them
-    chunk = jax.checkpoint(functools.partial(_chunk, skin=skin, sample_every=sample_every,
-                                             n_samples=chunk_samples))
+    chunk = functools.partial(_chunk, skin=skin, sample_every=sample_every,
+                              n_samples=chunk_samples)
+    if remat:
+        chunk = jax.checkpoint(chunk)
     masks = mask.reshape(n_chunks, chunk_samples)
     (state, _), (sums, moved, overflow) = jax.lax.scan(
         lambda c, m: chunk(c, m, system, params, dt), (state, lists), masks)
@@ -142,7 +144,8 @@ def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_sampl
 
 def window_mean_drag(theta: dict, state: State, system: System, lists, params: ContactParams,
                      base: dict, dt: float, n_chunks: int, chunk_samples: int,
-                     sample_every: int, skin: float, mask=None, setup: bool = False):
+                     sample_every: int, skin: float, mask=None, setup: bool = False,
+                     remat: bool = True):
     """The mean drag over the samples of a window (a differentiable function of `theta`).
 
     **Arguments:**
@@ -152,13 +155,16 @@ def window_mean_drag(theta: dict, state: State, system: System, lists, params: C
     - `mask`: `[n_chunks * chunk_samples]` weights of the samples in the mean (default all 1:
       e.g. 0 for the transient).
     - `setup`: evaluate the initial forces first (a window that starts at step 0).
+    - `remat`: checkpoint each chunk (False stores every step for the backward pass: only
+      for measuring what checkpointing saves).
 
     **Returns:** `(mean_drag, (largest_displacement_sq, overflow, final_state))`.
     """
     n = n_chunks * chunk_samples
     mask = jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float64)
     return _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
-                   sample_every, float(skin), bool(setup), tuple(sorted(base.items())))
+                   sample_every, float(skin), bool(setup), tuple(sorted(base.items())),
+                   bool(remat))
 
 
 def drag_gradient(state: State, system: System, lists, params: ContactParams, dt: float,

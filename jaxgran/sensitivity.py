@@ -1,0 +1,171 @@
+"""Sensitivities of a run's mean drag to its parameters: the gradient of the `drag_mean` that
+`summary.json` of `jaxgran run` reports (same config, same steps, same averaging window),
+and, because granular flow is chaotic, an estimator that stays meaningful over long runs.
+
+    sensitivity(config, ["contact.mu", "contact.kn"], out_dir) -> sensitivity.json
+
+- `gradient`: d drag_mean / d key through the whole run (`gradients.drag_gradient` from step 0,
+  transient masked as in the summary). Exact for the discrete trajectory, so a central
+  difference of two runs at key +- h checks it; but trajectories separate exponentially, and
+  over a long run this derivative is dominated by that growth (benchmarks/RESULTS.md measures
+  over what window it stays close to the finite differences).
+- `estimate +- estimate_err`: the mean and standard error of the gradients of `windows`
+  short windows of `window_steps` steps, started from states of the run spread over its
+  averaging part, each with its start state held fixed. It is the derivative of the drag's
+  response over a window shorter than the separation time, averaged over the flow: a biased
+  but bounded estimator of d<F_D>/d key, with an error bar from its scatter.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import config as cfg
+from . import experiment
+from . import neighbors as nl
+from .gradients import drag_gradient
+from .simulation import default_skin, simulate
+from .state import replace
+
+__all__ = ["KEYS", "parse_wrt", "sensitivity"]
+
+#: config keys a sensitivity can be taken of, and their names in `gradients.PARAMETERS`
+KEYS = {"contact.mu": "mu", "contact.kn": "kn", "contact.kt": "kt",
+        "contact.gamma_n": "gamma_n", "contact.gamma_t": "gamma_t",
+        "intruder.velocity": "V", "intruder.diameter": "D", "grains.areal_density": "rho_A"}
+
+
+def parse_wrt(text: str | list[str]) -> list[str]:
+    """`"contact.mu,contact.kn"` -> the keys, checked. **Raises:** `cfg.ConfigError`."""
+    keys = [k.strip() for k in (text.split(",") if isinstance(text, str) else text) if k.strip()]
+    if not keys:
+        raise cfg.ConfigError("--wrt needs at least one key, e.g. --wrt contact.mu")
+    for key in keys:
+        if key not in KEYS:
+            raise cfg.ConfigError(f"--wrt: {key} is not a continuous parameter of the drag; "
+                                  f"the keys are {', '.join(KEYS)}")
+    return keys
+
+
+def chunk_samples_for(total_samples: int, sample_every: int, target_steps: int = 200) -> int:
+    """The largest divisor of `total_samples` with at most `target_steps` steps per chunk."""
+    best = 1
+    for k in range(1, max(1, target_steps // sample_every) + 1):
+        if total_samples % k == 0:
+            best = k
+    return best
+
+
+def _lists(state, system, skin):
+    # generous capacities: a rebuild inside the differentiated loop cannot reallocate
+    lists = nl.allocate(state, system, skin, capacity_multiplier=2.0, pair_multiplier=1.6,
+                        intruder_capacity=None)
+    return lists, replace(state, springs=nl.empty_springs(lists))
+
+
+def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None,
+                windows: int = 0, window_steps: int | None = None, quiet: bool = False) -> dict:
+    """Gradients of a run's `drag_mean` with respect to `keys` (see the module docstring).
+
+    **Arguments:** a resolved run config; `keys` from `KEYS`; `out_dir` (default
+    `output.dir`) receives `sensitivity.json`; `windows` short windows of `window_steps`
+    steps (default 10 samples) for the estimator (0: none).
+
+    **Returns:** the content of `sensitivity.json`.
+    """
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    keys = parse_wrt(keys)
+    names = [KEYS[k] for k in keys]
+    experiment.check_config(config)
+    _, system, state, _, params, source, warning = experiment.prepare_run(config, say)
+    if warning:
+        say(warning)
+    run = config["run"]
+    dt, every = run["dt"], run["sample_every"]
+    steps = experiment.step_count(config)
+    total = steps // every
+    v = experiment.velocity_of(config)
+    travelled = v * dt * every * np.arange(1, total + 1)
+    mask = (travelled >= run["transient"]).astype(np.float64)
+    skin = default_skin(system)
+    lists, state = _lists(state, system, skin)
+    chunk = chunk_samples_for(total, every)
+    rho = config["grains"]["areal_density"]
+    say(f"jaxgran sens: d drag_mean / d {', '.join(keys)} over {steps} steps "
+        f"({system.n_grains} grains)")
+    t0 = time.perf_counter()
+    value, grads, _ = drag_gradient(state, system, lists, params, dt, n_chunks=total // chunk,
+                                    chunk_samples=chunk, sample_every=every, skin=skin,
+                                    wrt=names, areal_density=rho, mask=mask, setup=True)
+    gradient_s = time.perf_counter() - t0
+    result = dict(drag_mean=value, steps=steps, samples_averaged=int(mask.sum()),
+                  n_grains=system.n_grains, gradient_wall_time_s=gradient_s,
+                  packing=source, parameters={})
+    estimates = _window_estimates(config, state, system, lists, params, names, skin, mask,
+                                  windows, window_steps, rho) if windows else {}
+    for key, name in zip(keys, names, strict=True):
+        table, field = key.split(".")
+        entry = dict(value=float(config[table][field] if not isinstance(config[table][field],
+                                                                         list)
+                                 else config[table][field][0]),
+                     gradient=grads[name])
+        entry.update(estimates.get(name, {}))
+        result["parameters"][key] = entry
+    folder = Path(out_dir or config["output"]["dir"])
+    folder.mkdir(parents=True, exist_ok=True)
+    experiment._atomic_write(folder / "sensitivity.json", experiment._json(result))
+    return result
+
+
+def _window_estimates(config, state, system, lists, params, names, skin, mask, windows,
+                      window_steps, rho) -> dict:
+    """Gradients of `windows` short windows started along the run, mean and standard error."""
+    run = config["run"]
+    dt, every = run["dt"], run["sample_every"]
+    window_steps = window_steps or 10 * every
+    if window_steps % every:
+        raise cfg.ConfigError(f"--window ({window_steps}) must be a multiple of "
+                              f"run.sample_every ({every})")
+    first = int(np.argmax(mask > 0)) * every  # the first averaged sample's step
+    steps = experiment.step_count(config)
+    if first + windows * window_steps > steps + window_steps:
+        raise cfg.ConfigError(f"{windows} windows of {window_steps} steps do not fit in the "
+                              f"averaged part of the run ({steps - first} steps)")
+    spacing = max(window_steps, ((steps - first) // windows) // every * every)
+    chunk = chunk_samples_for(window_steps // every, every)
+    # the forward run, stopping at each window's start
+    starts = [first + k * spacing for k in range(windows)]
+    current, current_lists, done = state, None, 0
+    values = {name: [] for name in names}
+    for start in starts:
+        if start > done:
+            current, current_lists, _, _ = simulate(current, system, params, dt, start - done,
+                                                    sample_every=every, skin=skin,
+                                                    lists=current_lists, setup=done == 0)
+            done = start
+        lists_here, at = _lists(current, system, skin)
+        at = replace(at, springs=nl.carry_springs(current_lists, lists_here, current.springs)
+                     if current_lists is not None else at.springs)
+        _, grads, _ = drag_gradient(at, system, lists_here, params, dt,
+                                    n_chunks=window_steps // every // chunk, chunk_samples=chunk,
+                                    sample_every=every, skin=skin, wrt=names,
+                                    areal_density=rho, setup=done == 0)
+        for name in names:
+            values[name].append(grads[name])
+    out = {}
+    for name, got in values.items():
+        got = np.asarray(got)
+        out[name] = dict(estimate=float(got.mean()),
+                         estimate_err=float(got.std(ddof=1) / math.sqrt(len(got)))
+                         if len(got) > 1 else float("nan"),
+                         window_steps=window_steps, windows=len(got))
+    return out
+
+
+def read(folder: str | Path) -> dict:
+    return json.loads((Path(folder) / "sensitivity.json").read_text())

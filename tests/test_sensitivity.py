@@ -1,0 +1,59 @@
+"""`jaxgran sens` (issue 7): the gradient of the drag_mean that `jaxgran run` reports, checked
+by a central difference of two runs."""
+
+import pytest
+
+from jaxgran import config as cfg
+from jaxgran import experiment, sensitivity
+from jaxgran.lammps_data import write_data
+from jaxgran.systems import lattice_atoms
+
+
+@pytest.fixture(scope="module")
+def lattice_config(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lattice") / "lattice.data"
+    # the pushed chain of test_gradients: 47 grains, contacts from the first steps
+    write_data(path, lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3,
+                                   intruder_diameter=0.02, spacing=1.0005, polydispersity=0.0,
+                                   speed=0.05, seed=5))
+    return ["system.lx=0.1001", "system.h=0.04", "intruder.diameter=0.02",
+            "intruder.velocity=0.43", "run.steps=400", "run.sample_every=20",
+            "run.transient=0.0001", f'packing.file="{path}"']
+
+
+def test_sens_gradient_is_the_finite_difference_of_two_runs(lattice_config, tmp_path):
+    config = cfg.load(overrides=lattice_config)
+    result = sensitivity.sensitivity(config, ["contact.mu", "intruder.velocity"],
+                                     tmp_path / "sens", quiet=True)
+    assert sensitivity.read(tmp_path / "sens") == result
+    summary = experiment.run(config, tmp_path / "run", quiet=True)
+    # the same quantity over the same window (transient 0.1 mm: samples from the 6th on)
+    assert result["samples_averaged"] == summary["samples_averaged"] == 15
+    assert result["drag_mean"] == pytest.approx(summary["drag_mean"], rel=1e-10)
+    for key, table, name in (("contact.mu", "contact", "mu"),
+                             ("intruder.velocity", "intruder", "velocity")):
+        x = config[table][name]
+        h = 1e-5 * x
+        ends = []
+        for sign in (+1, -1):
+            changed = cfg.load(overrides=lattice_config + [f"{key}={x + sign * h!r}"])
+            ends.append(experiment.run(changed, tmp_path / f"{name}{sign}",
+                                       quiet=True)["drag_mean"])
+        difference = (ends[0] - ends[1]) / (2 * h)
+        assert result["parameters"][key]["gradient"] == pytest.approx(difference, rel=1e-5)
+        assert result["parameters"][key]["value"] == x
+
+
+@pytest.mark.parametrize("wrt, message", [
+    ("contact.friction", "contact.friction is not a continuous parameter"),
+    ("run.dt", "run.dt is not a continuous parameter"),
+    (",", "--wrt needs at least one key"),
+])
+def test_bad_wrt_is_refused_before_anything_runs(wrt, message, capsys, monkeypatch):
+    from jaxgran import cli
+
+    monkeypatch.setattr(sensitivity, "sensitivity", lambda *a, **k: pytest.fail("work done"))
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["sens", "--wrt", wrt])
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
