@@ -2,6 +2,7 @@
 central finite differences for every parameter, and finite gradients through contact opening,
 sliding and neighbor rebuilds."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -121,3 +122,24 @@ def test_unknown_parameter_is_refused(window):
         G.drag_gradient(window["state"], window["system"], window["lists"],
                         jg.ContactParams(), DT, wrt=("friction",), skin=window["skin"],
                         **WINDOW)
+
+
+def test_gradient_with_respect_to_the_initial_state(window):
+    state, system, lists = window["state"], window["system"], window["lists"]
+
+    def mean_drag(start):
+        return G.window_mean_drag({}, start, system, lists, jg.ContactParams(mu=0.5),
+                                  window["base"], DT, skin=window["skin"], setup=True,
+                                  **WINDOW)[0]
+
+    grads = jax.grad(mean_drag, allow_int=True)(state)  # (the step counter is an integer)
+    # the free disk nearest to the intruder's front
+    position = np.asarray(state.particles.position[: system.n_disks])
+    k = int(np.argmin(np.where(position[:, 0] > 0, np.hypot(*position.T), np.inf)))
+    h = 1e-9
+    moved = [state.particles.position.at[k, 0].add(s * h) for s in (+1, -1)]
+    values = [float(mean_drag(jg.state.replace(
+        state, particles=jg.state.replace(state.particles, position=p)))) for p in moved]
+    difference = (values[0] - values[1]) / (2 * h)
+    assert float(grads.particles.position[k, 0]) == pytest.approx(difference, rel=1e-5)
+    assert abs(difference) > 1.0  # pushing that disk changes the drag
