@@ -112,6 +112,8 @@ def sens(config: dict, args) -> int:
                      f"{entry['estimate_err']:.2g} ({entry['windows']} windows of "
                      f"{entry['window_steps']} steps)")
         print(line)
+    if "warning" in result:
+        print(f"warning: {result['warning']}")
     print(f"written: {args.out or config['output']['dir']}/sensitivity.json")
     return 0
 

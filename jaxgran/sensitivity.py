@@ -32,7 +32,11 @@ from .gradients import drag_gradient
 from .simulation import default_skin, simulate
 from .state import replace
 
-__all__ = ["KEYS", "parse_wrt", "sensitivity"]
+__all__ = ["KEYS", "TRUSTED_STEPS", "parse_wrt", "sensitivity"]
+
+#: windows longer than this (steps at the paper's dt) are where trajectory gradients were
+#: measured to separate from finite differences (benchmarks/RESULTS.md, issue 7)
+TRUSTED_STEPS = 2000
 
 #: config keys a sensitivity can be taken of, and their names in `gradients.PARAMETERS`
 KEYS = {"contact.mu": "mu", "contact.kn": "kn", "contact.kt": "kt",
@@ -106,6 +110,15 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
     result = dict(drag_mean=value, steps=steps, samples_averaged=int(mask.sum()),
                   n_grains=system.n_grains, gradient_wall_time_s=gradient_s,
                   packing=source, parameters={})
+    if steps > TRUSTED_STEPS:
+        result["warning"] = (
+            f"the run has {steps} steps: trajectory gradients of this chaotic flow were measured "
+            f"to leave the finite differences beyond a few thousand steps (beyond {TRUSTED_STEPS} "
+            "they grow exponentially), so 'gradient' is the exact derivative of this discrete "
+            "trajectory but not a useful sensitivity; use the short-window estimate "
+            "(--windows) or differences of runs with error bars. Over so many steps round-off "
+            "also makes this run's trajectory, and so drag_mean, another realization than "
+            "`jaxgran run`'s (equal within the scatter, not to round-off).")
     estimates = _window_estimates(config, state, system, lists, params, names, skin, mask,
                                   windows, window_steps, rho) if windows else {}
     for key, name in zip(keys, names, strict=True):
