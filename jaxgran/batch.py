@@ -264,7 +264,8 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
                     # one sample is the shortest chunk: widen the skin, as `simulate` does
                     skin = min(1.5 * skin, max_skin)
                     limit_sq = (0.5 * skin) ** 2
-                    s_lists, s_states = _prepare(saved, s_systems, skin, s_lists, True)
+                    # (s_states holds saved's springs, moved into the slots of s_lists)
+                    s_lists, s_states = _prepare(s_states, s_systems, skin, s_lists, True)
                 else:
                     raise SimulationError(
                         f"particles move more than skin/2 = {0.5 * skin:g} m within "
