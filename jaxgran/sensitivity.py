@@ -146,7 +146,7 @@ def _window_estimates(config, state, system, lists, params, names, skin, mask, w
                               f"run.sample_every ({every})")
     first = int(np.argmax(mask > 0)) * every  # the first averaged sample's step
     steps = experiment.step_count(config)
-    if first + windows * window_steps > steps + window_steps:
+    if first + windows * window_steps > steps:
         raise cfg.ConfigError(f"{windows} windows of {window_steps} steps do not fit in the "
                               f"averaged part of the run ({steps - first} steps)")
     spacing = max(window_steps, ((steps - first) // windows) // every * every)
