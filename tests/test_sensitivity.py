@@ -57,3 +57,16 @@ def test_bad_wrt_is_refused_before_anything_runs(wrt, message, capsys, monkeypat
         cli.main(["sens", "--wrt", wrt])
     assert exit_.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_one_short_window_over_the_whole_run_is_the_run_gradient(lattice_config, tmp_path):
+    config = cfg.load(overrides=lattice_config + ["run.transient=0"])
+    # the keys of the test above, so that its compiled gradient is reused
+    result = sensitivity.sensitivity(config, ["contact.mu", "intruder.velocity"], tmp_path,
+                                     windows=1, window_steps=400, quiet=True)
+    entry = result["parameters"]["contact.mu"]
+    assert entry["windows"] == 1 and entry["window_steps"] == 400
+    assert entry["estimate"] == pytest.approx(entry["gradient"], rel=1e-10)
+    with pytest.raises(cfg.ConfigError, match="do not fit"):
+        sensitivity.sensitivity(config, ["contact.mu"], tmp_path, windows=3, window_steps=200,
+                                quiet=True)
