@@ -167,6 +167,19 @@ def window_mean_drag(theta: dict, state: State, system: System, lists, params: C
                    bool(remat))
 
 
+@functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
+                                             "skin", "setup", "base_items"))
+def _value_and_grad(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
+                    sample_every, skin, setup, base_items):
+    """`_window` and its gradient in theta as one compiled program: jit of a fresh
+    `jax.value_and_grad` would re-derive and recompile the backward pass at every call."""
+    def window(th):
+        return _window(th, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
+                       sample_every, skin, setup, base_items)
+
+    return jax.value_and_grad(window, has_aux=True)(theta)
+
+
 def drag_gradient(state: State, system: System, lists, params: ContactParams, dt: float,
                   n_chunks: int, chunk_samples: int, sample_every: int, skin: float,
                   wrt=("mu",), areal_density: float = 20.0, mask=None, setup: bool = False):
@@ -182,10 +195,11 @@ def drag_gradient(state: State, system: System, lists, params: ContactParams, dt
                          f"{', '.join(PARAMETERS)}")
     base = parameter_values(state, system, params, areal_density)
     theta = {name: jnp.asarray(base[name], jnp.float64) for name in wrt}
-    value_and_grad = jax.value_and_grad(window_mean_drag, has_aux=True)
-    (value, (moved_sq, overflow, final)), grads = value_and_grad(
-        theta, state, system, lists, params, base, dt, n_chunks, chunk_samples, sample_every,
-        skin, mask, setup)
+    n = n_chunks * chunk_samples
+    mask = jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float64)
+    (value, (moved_sq, overflow, final)), grads = _value_and_grad(
+        theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples, sample_every,
+        float(skin), bool(setup), tuple(sorted(base.items())))
     _check_lists(float(moved_sq), bool(overflow), skin)
     return float(value), {k: float(v) for k, v in grads.items()}, final
 

@@ -182,7 +182,7 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
     """
     fns = _jaxmd_for(system, skin, capacity_multiplier)
     position = state.particles.position
-    nbrs = fns.allocate(_box_coordinates(position, system))
+    nbrs = _same_cell_list_fns(fns, fns.allocate(_box_coordinates(position, system)))
     if intruder_capacity is None:
         dx, dy = minimum_image(
             position[: system.n_mobile, 0] - state.intruder.position[0],
@@ -196,6 +196,25 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
         count = int(jnp.sum(_within_pair_cutoff(nbrs, position, system, skin)))
         pair_capacity = int(pair_multiplier * count) + 64
     return _finish(nbrs, state, system, skin, intruder_capacity, pair_capacity)
+
+
+#: the first cell-list functions jax-md made for each set of list functions
+_CELL_LIST_FNS: dict = {}
+
+
+def _same_cell_list_fns(fns, nbrs):
+    """jax-md makes new cell-list closures at every `allocate`. They depend only on the box,
+    the cutoff and the capacity multiplier, which `fns` fixes, but they are a static field of
+    the list: every allocation would make every jitted function of the lists compile anew
+    (measured: a second `jaxgran sens` of the same config recompiled, 18 s). One set per
+    `fns` (kept alive with it by `_jaxmd_fns`'s cache)."""
+    if nbrs.cell_list_fn is None:
+        return nbrs
+    key = id(fns)
+    kept = _CELL_LIST_FNS.get(key)
+    if kept is None or kept[0] is not fns:
+        kept = _CELL_LIST_FNS[key] = (fns, nbrs.cell_list_fn)
+    return dataclasses.replace(nbrs, cell_list_fn=kept[1])
 
 
 def _within_pair_cutoff(nbrs, position, system: System, skin):
