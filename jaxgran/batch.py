@@ -40,7 +40,8 @@ import numpy as np
 from . import neighbors as nl
 from .contact import ContactParams
 from .integrate import evaluate_forces, run_chunk
-from .simulation import SimulationError, default_skin
+from .simulation import (SimulationError, after_outrun, default_skin, may_outrun,
+                         outrun_message)
 from .state import State, System, replace
 
 __all__ = ["MemberResult", "batch_devices", "simulate_batch", "stack", "unstack"]
@@ -258,19 +259,16 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
             # some member may have missed a contact: redo the chunk for all, on fresh lists
             s_lists, s_states = _prepare(saved, s_systems, skin, s_lists)
             if moved_before == 0.0:
-                if chunk_samples > 1:
-                    chunk_samples = max(1, chunk_samples // 2)
-                elif skin < max_skin:
-                    # one sample is the shortest chunk: widen the skin, as `simulate` does
-                    skin = min(1.5 * skin, max_skin)
+                next_try = after_outrun(chunk_samples, skin, max_skin)
+                if next_try is None:
+                    raise SimulationError(outrun_message(skin, sample_every, moved))
+                chunk_samples, wider_skin = next_try
+                if wider_skin > skin:
+                    # widen the skin, as `simulate` does (s_states holds saved's springs,
+                    # moved into the slots of s_lists)
+                    skin = wider_skin
                     limit_sq = (0.5 * skin) ** 2
-                    # (s_states holds saved's springs, moved into the slots of s_lists)
                     s_lists, s_states = _prepare(s_states, s_systems, skin, s_lists, True)
-                else:
-                    raise SimulationError(
-                        f"particles move more than skin/2 = {0.5 * skin:g} m within "
-                        f"sample_every = {sample_every} steps (largest displacement "
-                        f"{moved:.3g} m): sample more often")
             moved_before = 0.0
             continue
         finite = np.asarray(_all_finite(new_states.particles.position))
@@ -311,7 +309,7 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
             s_states, s_systems, s_params, s_lists = (
                 _place(_take(t, index), devices)
                 for t in (s_states, s_systems, s_params, s_lists))
-        if moved + 1.5 * growth > 0.5 * skin:
+        if may_outrun(moved, growth, skin):
             s_lists, s_states = _prepare(s_states, s_systems, skin, s_lists)
             moved_before = 0.0
     for k in range(size):

@@ -598,15 +598,23 @@ def _columns(samples: dict) -> dict:
     return {k: np.asarray(samples[k]) for k in COLUMNS if k in samples}
 
 
-def _check_overlap(limit: float, new: dict) -> None:
+def overlap_error(limit: float, new: dict) -> str:
+    """Why samples `new` break the overlap guard (`run.max_overlap` = `limit`), or ""."""
     worst = np.asarray(new["max_overlap"])
     bad = np.flatnonzero(worst > limit)
-    if len(bad):
-        k = bad[0]
-        raise RunError(f"overlap of {worst[k]:.3g} of a grain's radius at step "
-                       f"{int(new['step'][k])} (run.max_overlap = {limit}): the grains are "
-                       "pushed harder than the contact stiffness can hold at this time step "
-                       "or speed (or the packing jammed around the intruder)")
+    if not len(bad):
+        return ""
+    k = bad[0]
+    return (f"overlap of {worst[k]:.3g} of a grain's radius at step {int(new['step'][k])} "
+            f"(run.max_overlap = {limit}): the grains are pushed harder than the contact "
+            "stiffness can hold at this time step or speed (or the packing jammed around the "
+            "intruder)")
+
+
+def _check_overlap(limit: float, new: dict) -> None:
+    message = overlap_error(limit, new)
+    if message:
+        raise RunError(message)
 
 
 def resume(out_dir: str | Path, quiet: bool = False) -> dict:

@@ -97,13 +97,17 @@ def apply_parameters(theta: dict, state: State, system: System, params: ContactP
     return state, system, params
 
 
+def _rebuilt(lists, state, system, skin):
+    """Lists rebuilt at the state's positions (same capacities), springs moved to them."""
+    new = nl.rebuild(lists, state, system, skin)
+    return new, replace(state, springs=nl.carry_springs(lists, new, state.springs))
+
+
 def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples):
     """One chunk: rebuild the lists here, then `n_samples * sample_every` steps; returns
     the drag summed over the masked samples and the chunk's largest displacement."""
     state, lists = carry
-    new = nl.rebuild(lists, state, system, skin)
-    state = replace(state, springs=nl.carry_springs(lists, new, state.springs))
-    lists = new
+    lists, state = _rebuilt(lists, state, system, skin)
 
     def one_step(s, _):
         s = step(s, system, lists, params, dt)
@@ -126,10 +130,8 @@ def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_sampl
     state, system, params = apply_parameters(theta, state, system, params, base, dt)
     if setup:
         # the lists' pair masses must be those of theta already for the setup forces
-        fresh = nl.rebuild(lists, state, system, skin)
-        state = replace(state, springs=nl.carry_springs(lists, fresh, state.springs))
-        state = evaluate_forces(state, system, fresh, params, dt, False)
-        lists = fresh
+        lists, state = _rebuilt(lists, state, system, skin)
+        state = evaluate_forces(state, system, lists, params, dt, False)
     # recompute each chunk's steps in the backward pass instead of storing them
     chunk = functools.partial(_chunk, skin=skin, sample_every=sample_every,
                               n_samples=chunk_samples)

@@ -73,6 +73,31 @@ def default_skin(system: System) -> float:
     return skin if math.isfinite(skin) else 0.002
 
 
+def after_outrun(chunk_samples: int, skin: float, max_skin: float):
+    """What to do when a chunk on fresh lists let a particle move more than `skin / 2`:
+    halve the chunk, or at one sample widen the skin 1.5x (up to `max_skin`).
+
+    **Returns:** `(chunk_samples, skin)`, or None when neither is left (sample more often).
+    """
+    if chunk_samples > 1:
+        return max(1, chunk_samples // 2), skin
+    if skin < max_skin:
+        return chunk_samples, min(1.5 * skin, max_skin)
+    return None
+
+
+def outrun_message(skin: float, sample_every: int, moved: float, where: str = "") -> str:
+    return (f"particles move more than skin/2 = {0.5 * skin:g} m within sample_every = "
+            f"{sample_every} steps{where} (largest displacement {moved:.3g} m): sample more "
+            "often")
+
+
+def may_outrun(moved: float, growth: float, skin: float) -> bool:
+    """Whether the next chunk may carry a particle past `skin / 2` from the lists: the
+    displacement so far plus 1.5x the largest growth seen over one chunk."""
+    return moved + 1.5 * growth > 0.5 * skin
+
+
 def prepare(state: State, system: System, skin: float, lists=None):
     """Fresh lists at the state's positions, with the state's springs moved into their slots.
 
@@ -171,24 +196,21 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
             info.reallocations += realloc
             info.rebuilds += 1
             if moved_before == 0.0:
-                if chunk_samples > 1:
-                    chunk_samples = max(1, chunk_samples // 2)
-                elif skin < max_skin:
-                    # one sample is the shortest chunk: widen the skin (new lists, springs
-                    # carried) rather than stop
-                    skin = min(1.5 * skin, max_skin)
+                next_try = after_outrun(chunk_samples, skin, max_skin)
+                if next_try is None:
+                    raise SimulationError(
+                        outrun_message(skin, sample_every, moved, f" at step {int(state.step)}"),
+                        _concat(pieces), state)
+                chunk_samples, wider_skin = next_try
+                if wider_skin > skin:
+                    # widen the skin: new lists, springs carried
+                    skin = wider_skin
                     limit_sq = (0.5 * skin) ** 2
                     wider = nl.allocate(saved_state, system, skin)
                     state = replace(saved_state, springs=nl.carry_springs(
                         saved_lists, wider, saved_state.springs))
                     lists, state, realloc = prepare(state, system, skin, wider)
                     info.reallocations += 1 + realloc
-                else:
-                    raise SimulationError(
-                        f"particles move more than skin/2 = {0.5 * skin:g} m within "
-                        f"sample_every = {sample_every} steps at step {int(state.step)} "
-                        f"(largest displacement {moved:.3g} m): sample more often",
-                        _concat(pieces), state)
             moved_before = 0.0
             continue
         if not bool(jnp.all(jnp.isfinite(new_state.particles.position))):
@@ -204,7 +226,7 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
         moved_before = moved
         if progress is not None:
             progress(done * sample_every, n_steps, pieces)
-        if done < total_samples and (rebuild_every_chunk or moved + 1.5 * growth > 0.5 * skin):
+        if done < total_samples and (rebuild_every_chunk or may_outrun(moved, growth, skin)):
             lists, state, realloc = prepare(state, system, skin, lists)
             info.reallocations += realloc
             info.rebuilds += 1

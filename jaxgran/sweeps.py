@@ -128,11 +128,7 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
     limits = [p["config"]["run"]["max_overlap"] for p in group]
 
     def guard(k, piece):
-        try:
-            experiment._check_overlap(limits[k], piece)
-        except experiment.RunError as err:
-            return str(err)
-        return ""
+        return experiment.overlap_error(limits[k], piece)
 
     last = [-math.inf]
     t0 = time.perf_counter()

@@ -2,6 +2,17 @@ import jax
 import pytest
 
 import jaxgran  # noqa: F401  (importing jaxgran enables float64)
+from jaxgran.lammps_data import write_data
+from jaxgran.packing import random_insertion
+
+
+@pytest.fixture(scope="session")
+def packing_file(tmp_path_factory):
+    """A loose packing (phi 0.45, 167 grains) in the small box of the pipeline and scan tests
+    (0.2 m x 0.16 m, a 3 cm intruder). Read only."""
+    path = tmp_path_factory.mktemp("packing") / "loose.data"
+    write_data(path, random_insertion(0.2, 0.08, 0.45, 0.5, intruder_diameter=0.03, seed=3))
+    return path
 
 
 @pytest.fixture(scope="module", autouse=True)

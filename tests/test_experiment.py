@@ -13,18 +13,9 @@ import pytest
 
 from jaxgran import config as cfg
 from jaxgran import experiment
-from jaxgran.lammps_data import write_data
-from jaxgran.packing import random_insertion
 
 SMALL = ["system.lx=0.2", "system.h=0.08", "intruder.diameter=0.03", "intruder.velocity=0.5",
          "run.sample_every=100", "run.transient=0", "packing.store=none"]
-
-
-@pytest.fixture(scope="module")
-def packing_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("packing") / "loose.data"
-    write_data(path, random_insertion(0.2, 0.08, 0.45, 0.5, intruder_diameter=0.03, seed=3))
-    return path
 
 
 def small_config(packing_file, *more):

@@ -12,21 +12,12 @@ import pytest
 
 from jaxgran import config as cfg
 from jaxgran import experiment, sweeps
-from jaxgran.lammps_data import write_data
-from jaxgran.packing import random_insertion
 
 # the small system of test_experiment (167 grains), so compiled single-run chunks are shared
 SMALL = ["system.lx=0.2", "system.h=0.08", "intruder.diameter=0.03", "run.sample_every=100",
          "run.transient=0", "packing.store=none"]
 # two speeds over the same travel: 4000 and 2000 steps, so the faster member leaves the batch
 SCAN = ["intruder.velocity=[0.25, 0.5]", "intruder.travel=0.002"]
-
-
-@pytest.fixture(scope="module")
-def packing_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp("packing") / "loose.data"
-    write_data(path, random_insertion(0.2, 0.08, 0.45, 0.5, intruder_diameter=0.03, seed=3))
-    return path
 
 
 def scan_config(packing_file, *more):
