@@ -141,6 +141,26 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "store": Key("", "str", doc="packing store folder (default ~/.cache/jaxgran/packings "
                                     "or $JAXGRAN_PACKING_STORE; 'none' disables it)"),
     },
+    "analysis": {
+        # SPEC §4's observables beyond drag and N_c; see analysis.py. Unset lengths follow the
+        # mean disk diameter d (grains.disk_diameter), as the paper's w = d.
+        "angle_bin": _f(10.0, 0.0, 180.0, low_open=True,
+                        doc="angular bin of N_ctheta and P_theta (deg, dividing 360)"),
+        "profile_bin": _f(None, 0.0, None, low_open=True, optional=True,
+                          doc="distance bin of the stress profile ahead (m; default d)"),
+        "profile_length": _f(0.15, 0.0, None, low_open=True,
+                             doc="how far ahead of the intruder's surface the profile goes (m)"),
+        "pdf_bins": _i(40, 2, 10_000, doc="bins of the intruder's stress PDF"),
+        "fields_every": _i(1000, 0, None,
+                           doc="steps between frames of the coarse-grained fields (0: none)"),
+        "cg_width": _f(None, 0.0, None, low_open=True, optional=True,
+                       doc="width w of the Gaussian coarse-graining kernel (m; default d)"),
+        "cg_cutoff": _f(3.0, 1.0, 10.0, doc="kernel cut-off, in units of cg_width"),
+        "cg_radius": _f(0.15, 0.0, None, low_open=True,
+                        doc="radius of the field's disk around the intruder (m)"),
+        "cg_spacing": _f(None, 0.0, None, low_open=True, optional=True,
+                         doc="grid spacing of the fields (m; default cg_width / 2)"),
+    },
     "output": {
         "dir": Key("jaxgran-out", "str", doc="output folder"),
         "dump_every": _i(0, 0, None, doc="steps between trajectory frames (0: none)"),
@@ -215,7 +235,9 @@ def _check_relations(config: dict) -> None:
                           f"grains = {i['diameter'] + 2 * d_max:.4g} m")
     if s["lx"] < 2 * wall:
         raise ConfigError(f"system.lx ({s['lx']} m) must hold at least two wall disks")
-    for table, name in (("run", "checkpoint_every"), ("output", "dump_every")):
+    _check_analysis(config)
+    for table, name in (("run", "checkpoint_every"), ("output", "dump_every"),
+                        ("analysis", "fields_every")):
         every = config[table][name]
         if every % r["sample_every"]:
             raise ConfigError(f"{table}.{name} ({every}) must be a multiple of "
@@ -235,6 +257,26 @@ def _check_relations(config: dict) -> None:
     if r["transient"] >= travel:
         raise ConfigError(f"run.transient ({r['transient']} m) must be shorter than the "
                           f"intruder's travel ({travel:.4g} m): nothing would be averaged")
+
+
+def _check_analysis(config: dict) -> None:
+    a = config["analysis"]
+    bins = 360.0 / a["angle_bin"]
+    if abs(bins - round(bins)) > 1e-9:
+        raise ConfigError(f"analysis.angle_bin ({a['angle_bin']} deg) must divide 360")
+    d = config["grains"]["disk_diameter"]
+    profile_bin = a.get("profile_bin") or d
+    if a["profile_length"] / profile_bin > 10_000:
+        raise ConfigError(f"analysis.profile_length / analysis.profile_bin "
+                          f"({a['profile_length']} / {profile_bin}) must be at most 10000 bins")
+    width = a.get("cg_width") or d
+    spacing = a.get("cg_spacing") or width / 2
+    if spacing > width:
+        raise ConfigError(f"analysis.cg_spacing ({spacing} m) must be at most analysis.cg_width "
+                          f"({width} m): a coarser grid misses the kernel")
+    if a["fields_every"] and (2 * a["cg_radius"] / spacing) ** 2 > 4e6:
+        raise ConfigError(f"analysis.cg_radius / analysis.cg_spacing ({a['cg_radius']} / "
+                          f"{spacing}) gives more than 4e6 grid points")
 
 
 def validate(config: dict) -> dict:

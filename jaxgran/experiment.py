@@ -22,6 +22,18 @@ worst cut the last one short, and `resume` cuts both back to its checkpoint):
   intruder_stress, max_overlap` (one row per sample, instantaneous values after that step;
   `max_overlap` is the largest overlap over the smaller radius of any pair);
 - `drag.png`: drag against intruder travel;
+- `samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`: intruder stress, the
+  binned stress ahead, angular counts and forces, dumbbell contact types);
+- `analysis.json`: their time averages after the transient (`analysis.reduce_samples`:
+  `sigma_s` and its profile, `N_ctheta`, `P_theta`, the intruder's stress PDF, contact types);
+  `summary.json` repeats `sigma_s`, `sigma_s_err`, `intruder_stress_mean`, `contacts_a_mean`,
+  `contacts_b_mean`;
+- `fields.npz`: the coarse-grained fields averaged over frames every
+  `analysis.fields_every` steps after the transient (`analysis.FieldAverage`);
+- `snapshot.npz` and `final.data`: the last state's contact network and particles (the
+  force-chain picture; `final.data` is a LAMMPS data file);
+- the figures of `figures.run_figures` (`stress_profile.png`, `stress_pdf.png`,
+  `angular.png`, `contact_types.png`, `fields.png`, `force_chains.png`);
 - `trajectory.dump`: LAMMPS dump frames every `output.dump_every` steps (OVITO);
 - `packing.data`: the packing the run started from (LAMMPS data file; `resume` uses it);
 - `checkpoint.npz`: everything needed to continue (one file; removed when the run finishes).
@@ -30,7 +42,6 @@ worst cut the last one short, and `resume` cuts both back to its checkpoint):
 from __future__ import annotations
 
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -44,17 +55,20 @@ import numpy as np
 
 from . import config as cfg
 from . import neighbors as nl
-from . import stress as stress_mod
+from . import analysis as analysis_mod
 from .contact import ContactParams
 from .lammps_data import read_data, write_data
-from .observables import largest_overlap
 from .simulation import SimulationError, simulate
 from .state import State, System, replace
-from .systems import from_atoms
+from .systems import from_atoms, to_atoms
 from .trajectory import TrajectoryWriter, frame_from_state
 
 COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
            "intruder_stress", "max_overlap")
+#: files of the analyses (`write_analyses`, `save_network`)
+ANALYSIS_FILES = ("samples.npz", "analysis.json", "fields.npz", "snapshot.npz", "final.data")
+FIGURES = ("stress_profile.png", "stress_pdf.png", "angular.png", "contact_types.png",
+           "fields.png", "force_chains.png")
 
 
 class RunError(RuntimeError):
@@ -164,20 +178,6 @@ def _refuse_dt(dt: float, t_c: float, speed: float) -> str:
     return ""
 
 
-@functools.cache
-def observer(dt: float):
-    """The extra sampled observables of a run (one function per `dt`, so compiled chunks are
-    reused): the intruder's scalar stress (SPEC §4, positive in compression) and the largest
-    overlap over the smaller radius (for the overlap guard)."""
-
-    def observe(state, system, lists, params):
-        tensor = stress_mod.per_particle_stress(state, system, lists, params, dt)["intruder"]
-        return dict(intruder_stress=stress_mod.pressure_like(tensor),
-                    max_overlap=largest_overlap(state, system, lists))
-
-    return observe
-
-
 # --------------------------------------------------------------------------------------------
 # files
 
@@ -248,11 +248,14 @@ def _leaves(state: State):
     return jax.tree_util.tree_flatten(state)
 
 
-def save_checkpoint(folder: Path, state: State, lists, info: dict) -> None:
+def save_checkpoint(folder: Path, state: State, lists, info: dict,
+                    extra: dict | None = None) -> None:
     """Everything needed to continue, in one file written atomically (`checkpoint.npz`):
     every leaf of the state and of the neighbor lists, jax-md's static sizes, the run's
-    bookkeeping `info` and the shapes of the system it belongs to."""
+    bookkeeping `info` and the shapes of the system it belongs to; `extra` arrays are stored
+    as `extra_<name>` (the field sums, so that they belong to the same step)."""
     arrays = {f"state{k}": np.asarray(v) for k, v in enumerate(jax.tree_util.tree_leaves(state))}
+    arrays.update({f"extra_{k}": np.asarray(v) for k, v in (extra or {}).items()})
     arrays.update({f"lists{k}": np.asarray(v)
                    for k, v in enumerate(jax.tree_util.tree_leaves(lists))})
     j = lists.jaxmd
@@ -273,11 +276,12 @@ def load_checkpoint(folder: Path, template: State, system: System):
     The lists' structure (jax-md's functions) comes from a fresh allocation at the saved state
     with the saved skin; its static sizes and every array are then those saved.
 
-    **Returns:** `(state, lists, info)`. **Raises:** `RunError` if the checkpoint does not
-    belong to this system.
+    **Returns:** `(state, lists, info)`; `info["extra"]` holds the `extra` arrays.
+    **Raises:** `RunError` if the checkpoint does not belong to this system.
     """
     with np.load(folder / "checkpoint.npz") as data:
         info = json.loads(str(data["info"]))
+        info["extra"] = {k[6:]: np.array(data[k]) for k in data.files if k.startswith("extra_")}
         state_def = jax.tree_util.tree_structure(template)
         leaves = [data[f"state{k}"] for k in range(state_def.num_leaves)]
         # the springs' shapes follow the lists; the particles' and bodies' must match
@@ -329,15 +333,75 @@ class Progress:
               f"{rate:8.0f} steps/s  {left:7.0f} s left  drag {drag:+.4g} N", flush=True)
 
 
+def averaged(config: dict, samples: dict) -> np.ndarray:
+    """Which samples enter the time averages: those after `run.transient` of travel."""
+    travelled = (velocity_of(config) * config["run"]["dt"]
+                 * np.asarray(samples.get("step", []), dtype=np.float64))
+    return travelled >= config["run"]["transient"]
+
+
+def analyze(config: dict, samples: dict) -> dict:
+    """`analysis.reduce_samples` of a run's samples with the config's transient and bins
+    (`{}` when the samples hold no analyses, e.g. none yet)."""
+    if not len(samples.get("profile_sum", [])):
+        return {}
+    return analysis_mod.reduce_samples(samples, averaged(config, samples),
+                                       analysis_mod.spec(config),
+                                       config["analysis"]["pdf_bins"])
+
+
+def save_samples(path: Path, samples: dict) -> None:
+    """`samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`), written atomically."""
+    arrays = {k: np.asarray(samples[k]) for k in analysis_mod.SAMPLE_KEYS if k in samples}
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".samples.", suffix=".npz")
+    with os.fdopen(fd, "wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
+
+
+def load_samples(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: np.array(z[k]) for k in z.files}
+
+
+def write_analyses(folder: Path, config: dict, samples: dict, fields=None) -> dict:
+    """`samples.npz`, `analysis.json` and `fields.npz` of a run's samples and field frames.
+
+    **Returns:** the `summary.json` keys of the analyses (`analysis.summary_keys`)."""
+    if not len(samples.get("profile_sum", [])):
+        return {}
+    save_samples(folder / "samples.npz", samples)
+    reduced = analyze(config, samples)
+    _atomic_write(folder / "analysis.json", _json(reduced))
+    if fields is not None and fields.frames:
+        tmp = folder / ".fields.tmp.npz"
+        fields.save(tmp)
+        os.replace(tmp, folder / "fields.npz")
+    return analysis_mod.summary_keys(reduced)
+
+
+def final_atoms(atoms, state: State, system: System, layout):
+    """`atoms` (the packing a run started from) with the positions, velocities and spins of
+    `state`: the last state as a LAMMPS data file's rows."""
+    got = to_atoms(state, system, layout, atoms.box)
+    order = np.searchsorted(got["ids"], np.asarray(atoms.ids))
+    return atoms.replace(position=got["position"][order], velocity=got["velocity"][order],
+                         omega=got["omega"][order], image=None)
+
+
+def save_network(path: Path, network: dict) -> None:
+    """`snapshot.npz`: `analysis.force_network` of a state (for the force-chain picture)."""
+    tmp = path.parent / ".snapshot.tmp.npz"
+    np.savez(tmp, **network)
+    os.replace(tmp, path)
+
+
 def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_s: float,
               extra: dict) -> dict:
     """`summary.json` of SPEC §6 from the samples so far."""
-    transient = config["run"]["transient"]
     v = velocity_of(config)
-    dt = config["run"]["dt"]
     x = np.asarray(samples.get("x_intruder", []))
-    travelled = v * dt * np.asarray(samples.get("step", []), dtype=np.float64)
-    keep = travelled >= transient if len(x) else np.zeros(0, bool)
+    keep = averaged(config, samples)
     drag = np.asarray(samples.get("drag", []))[keep]
     contacts = np.asarray(samples.get("n_contacts", []))[keep]
     done = int(samples["step"][-1]) if len(x) else 0
@@ -371,16 +435,35 @@ def _version() -> str:
 
 
 def plot(out_dir: str | Path) -> list[Path]:
-    """Figures of an existing output folder: `drag.png` from `timeseries.csv`, and pictures of
-    the first and last trajectory frames (`packing_first.png`, `packing_last.png`) when the run
-    wrote any. **Returns:** the files written."""
+    """Figures of an existing output folder (`jaxgran plot`).
+
+    A run folder: `drag.png` from `timeseries.csv`, the analyses' figures
+    (`figures.run_figures`: stress profile, stress PDF, angular distributions, contact types,
+    fields, force chains, as far as the folder has their files), and pictures of the first
+    and last trajectory frames (`packing_first.png`, `packing_last.png`) when the run wrote
+    any. A scan folder (`scan.csv`): `figures.scan_figures` and each member's figures.
+
+    **Returns:** the files written."""
+    from . import figures
+
     folder = Path(out_dir)
+    if (folder / "scan.csv").exists():
+        from .sweeps import read_scan
+
+        written = figures.scan_figures(folder)
+        for row in read_scan(folder):
+            member = folder / str(row["folder"])
+            if (member / "timeseries.csv").exists():
+                written += plot(member)
+        return written
     if not (folder / "timeseries.csv").exists():
-        raise cfg.ConfigError(f"{folder} holds no run output (no timeseries.csv)")
+        raise cfg.ConfigError(f"{folder} holds no run output (no timeseries.csv) and no scan "
+                              "(no scan.csv)")
     config = cfg.load(folder / "config.toml")
     written = []
     _plot_drag(folder, read_timeseries(folder / "timeseries.csv"), config)
     written.append(folder / "drag.png")
+    written += figures.run_figures(folder)
     if (folder / "trajectory.dump").exists():
         from .plots import save_packing_figure
         from .trajectory import frame_atoms, read_frames
@@ -418,7 +501,8 @@ def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
 def _concat(a: dict, b: dict) -> dict:
     if not a:
         return {k: np.asarray(v) for k, v in b.items()}
-    return {k: np.concatenate([a[k], np.asarray(b[k])]) for k in a}
+    # keys missing on one side (a run resumed from a version without analyses) are dropped
+    return {k: np.concatenate([a[k], np.asarray(b[k])]) for k in a if k in b}
 
 
 def prepare_run(config: dict, progress=None):
@@ -481,18 +565,27 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     dump_every = config["output"]["dump_every"]
     checkpoint_every = config["run"]["checkpoint_every"]
     n_grains = system.n_grains
+    fields_spec = analysis_mod.field_spec(config)
+    fields_every = config["analysis"]["fields_every"]
+    fields = None if fields_spec is None else analysis_mod.FieldAverage(fields_spec)
     samples, done, wall, skin, lists = {}, 0, 0.0, None, None
     if resuming:
         state, lists, info = load_checkpoint(folder, state, system)
         done, wall, skin = info["steps_done"], info["wall_time_s"], info["skin"]
         source = info["source"]
         samples = read_timeseries(folder / "timeseries.csv")
+        if (folder / "samples.npz").exists():
+            analyses = load_samples(folder / "samples.npz")
+            samples.update({k: v for k, v in analyses.items() if k != "step"})
         samples = {k: v[samples["step"] <= done] for k, v in samples.items()}
         write_timeseries(folder / "timeseries.csv", samples)  # drop rows past the checkpoint
+        if fields_spec is not None and "frames" in info["extra"]:
+            fields = analysis_mod.FieldAverage.from_arrays(fields_spec, info["extra"])
         say(f"resuming at step {done} of {steps}")
     else:
-        for stale in ("checkpoint.npz", "trajectory.dump", "summary.json", "timeseries.csv",
-                      "drag.png", "packing_first.png", "packing_last.png"):
+        for stale in (("checkpoint.npz", "trajectory.dump", "summary.json", "timeseries.csv",
+                       "drag.png", "packing_first.png", "packing_last.png") + ANALYSIS_FILES
+                      + FIGURES):
             (folder / stale).unlink(missing_ok=True)
         cfg.save(dict(config, output=dict(config["output"], dir=str(folder))),
                  folder / "config.toml")
@@ -508,7 +601,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
             writer.write(frame_from_state(state, system, layout, atoms=atoms, time=0.0))
     extra = dict(source=source)
     progress = Progress(steps, quiet, start_step=done)
-    observe = observer(dt)
+    observe = analysis_mod.observer(dt, analysis_mod.spec(config))
     boundaries = _boundaries(steps, config)
     limit = config["run"]["max_overlap"]
     try:
@@ -531,25 +624,31 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
                 wall += time.perf_counter() - t0
                 got = err.samples if isinstance(err, SimulationError) else _joined(seen)
                 if got:
-                    samples = _concat(samples, _columns(got))
+                    samples = _concat(samples, got)
                     append_timeseries(folder / "timeseries.csv", _columns(got))
                 if isinstance(err, RunError):
                     raise
                 raise RunError(f"the run stopped: {err}") from err
             wall += time.perf_counter() - t0
             skin = info.skin  # a skin widened in this segment stays (lists allocated with it)
-            new = _columns(new)
             samples = _concat(samples, new)
-            append_timeseries(folder / "timeseries.csv", new)
+            append_timeseries(folder / "timeseries.csv", _columns(new))
             done += n
+            if (fields is not None and done % fields_every == 0
+                    and velocity_of(config) * dt * done >= config["run"]["transient"]):
+                fields.add(analysis_mod.frame_fields(state, system, lists, params, dt,
+                                                     fields_spec))
             if writer is not None and (done % dump_every == 0 or done == steps):
                 writer.write(frame_from_state(state, system, layout, lists=lists, params=params,
                                               dt=dt, atoms=atoms, time=done * dt))
             if done < steps and checkpoint_every and done % checkpoint_every == 0:
+                write_analyses(folder, config, samples, fields)
                 save_checkpoint(folder, state, lists,
                                 dict(steps_done=done, wall_time_s=wall, skin=skin,
-                                     n_grains=n_grains, source=source))
+                                     n_grains=n_grains, source=source),
+                                extra=fields.arrays() if fields is not None else None)
     except RunError as err:
+        extra.update(write_analyses(folder, config, samples, fields))
         summary = summarize(config, samples, n_grains, steps, wall, dict(extra, error=str(err)))
         _atomic_write(folder / "summary.json", _json(summary))
         err.summary = summary
@@ -557,10 +656,18 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     finally:
         if writer is not None:
             writer.close()
+    extra.update(write_analyses(folder, config, samples, fields))
+    save_network(folder / "snapshot.npz",
+                 analysis_mod.force_network(state, system, lists, params, dt))
+    write_data(folder / "final.data", final_atoms(atoms, state, system, layout),
+               config["grains"]["areal_density"])
     summary = summarize(config, samples, n_grains, steps, wall, extra)
     _atomic_write(folder / "summary.json", _json(summary))
     (folder / "checkpoint.npz").unlink(missing_ok=True)  # finished: nothing to resume
     _plot_drag(folder, samples, config)
+    from .figures import run_figures
+
+    run_figures(folder)
     return summary
 
 
@@ -588,7 +695,8 @@ def _boundaries(steps: int, config: dict) -> np.ndarray:
     """Segment ends: every multiple of `run.checkpoint_every` and of `output.dump_every`, and
     the last step. A function of the config only, so a resumed run cuts the same segments."""
     ends = {steps}
-    for every in (config["run"]["checkpoint_every"], config["output"]["dump_every"]):
+    for every in (config["run"]["checkpoint_every"], config["output"]["dump_every"],
+                  config["analysis"]["fields_every"]):
         if every:
             ends.update(range(every, steps, every))
     return np.array(sorted(ends))

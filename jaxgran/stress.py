@@ -57,11 +57,9 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from . import bodies as rigid
 from .contact import ContactParams
-from .forces import grain_pairs
-from .intruder import intruder_pairs
-from .neighbors import ContactLists, minimum_image
+from .contacts import Contacts, force_velocities, sampled_contacts
+from .neighbors import ContactLists
 from .state import State, System
 
 __all__ = [
@@ -71,43 +69,19 @@ __all__ = [
     "per_particle_virial",
     "per_particle_virial_jit",
     "pressure_like",
+    "stress_from_virial",
+    "virial_from_contacts",
 ]
 
 
-def force_velocities(state: State, system: System, dt, half_step: bool | None = None):
-    """Velocities and spins that the last force evaluation of `state` saw (walls: stored, zero).
+def _outer(branch, force):
+    """`[..., 2, 2]` with `[a, b] = branch_a force_b`.
 
-    **Arguments:**
-    - `state`, `system`, `dt`.
-    - `half_step`: `True` undoes the second half kick (`v(n - 1/2) = v(n) - dt/2 F(n)/m`, for
-      the state after an `integrate.step`); `False` returns the stored velocities (a state
-      whose forces were evaluated at its own velocities, e.g. `simulate`'s setup evaluation);
-      `None` (default): `True` unless `state.step == 0`.
-
-    **Returns:** `(velocity [N, 2], spin [N])` of all disks, lobes and walls (walls zero).
-    """
-    p, b = state.particles, state.bodies
-    n, nb = system.n_disks, system.n_bodies
-    h = 0.5 * dt
-    v_disk = p.velocity[:n] - h * p.force[:n] / system.mass[:n, None]
-    w_disk = p.spin[:n] - h * p.torque[:n] / system.disk_inertia
-    v_body = b.velocity - h * b.force / system.body_mass[:, None]
-    w_body = b.spin - h * b.torque / system.body_inertia
-    _, v_lobe, _ = rigid.lobe_kinematics(b.position, b.orientation, v_body, w_body,
-                                         system.lobe_offset)
-    velocity = jnp.concatenate([v_disk, v_lobe.reshape(-1, 2), p.velocity[n + 2 * nb:]])
-    spin = jnp.concatenate([w_disk, jnp.repeat(w_body, 2), p.spin[n + 2 * nb:]])
-    if half_step is None:
-        at_setup = state.step == 0
-        velocity = jnp.where(at_setup, p.velocity, velocity)
-        spin = jnp.where(at_setup, p.spin, spin)
-    elif not half_step:
-        velocity, spin = p.velocity, p.spin
-    return velocity, spin
-
-
-def _outer(dx, dy, fx, fy):
-    """`[..., 2, 2]` with `[a, b] = d_a f_b`."""
+    Built with `stack`, not as `branch[..., :, None] * force[..., None, :]`: that broadcast
+    form, fused with the contact law and the scatter-adds in one jit, gave wrong rows on the
+    CPU (jax/jaxlib 0.10.1: 16 of 444 particles off by up to 5 N m in
+    `tests/test_stress.py`, while each piece jitted alone was right)."""
+    (dx, dy), (fx, fy) = (branch[..., 0], branch[..., 1]), (force[..., 0], force[..., 1])
     return jnp.stack([jnp.stack([dx * fx, dx * fy], -1), jnp.stack([dy * fx, dy * fy], -1)], -2)
 
 
@@ -128,34 +102,37 @@ def per_particle_virial(state: State, system: System, lists: ContactLists,
     **Returns:** dict with `grain` `[N, 2, 2]` (disks, lobes, walls in the particle layout)
     and `intruder` `[2, 2]` (zeros without an intruder).
     """
-    position = state.particles.position
-    velocity, spin = force_velocities(state, system, dt, half_step)
-    n = system.n_particles
-    pairs = grain_pairs(position, velocity, spin, state.springs.grain, lists, system, params,
-                        dt, update_spring=False)
-    i, j = lists.pair_i, lists.pair_j
-    dx, dy = minimum_image(
-        jnp.take(position[:, 0], i, mode="clip") - jnp.take(position[:, 0], j, mode="clip"),
-        jnp.take(position[:, 1], i, mode="clip") - jnp.take(position[:, 1], j, mode="clip"),
-        system,
-    )
+    return virial_from_contacts(sampled_contacts(state, system, lists, params, dt, half_step),
+                                system)
+
+
+def virial_from_contacts(c: Contacts, system: System) -> dict:
+    """`per_particle_virial` from the contacts of a sampled state (`contacts.sampled_contacts`).
+
+    **Returns:** dict with `grain` `[N, 2, 2]` and `intruder` `[2, 2]`.
+    """
+    dtype = c.force.dtype
     # non-touching slots have zero force, so their outer product is zero
-    half = -0.5 * _outer(dx, dy, pairs.force_x, pairs.force_y)  # [K, 2, 2]
-    grain = (jnp.zeros((n, 2, 2), position.dtype).at[i].add(half, mode="drop")
-             .at[j].add(half, mode="drop"))
-    intruder = jnp.zeros((2, 2), position.dtype)
+    half = -0.5 * _outer(c.branch, c.force)  # [K, 2, 2]
+    grain = (jnp.zeros((system.n_particles, 2, 2), dtype)
+             .at[c.pair_i].add(half, mode="drop").at[c.pair_j].add(half, mode="drop"))
+    intruder = jnp.zeros((2, 2), dtype)
     if system.has_intruder:
-        ip = intruder_pairs(position, velocity, spin, state.springs.intruder, state.intruder,
-                            lists, system, params, dt, update_spring=False)
-        idx = lists.intruder_neighbors
-        pos = jnp.take(position, idx, axis=0, mode="clip")
-        ddx, ddy = minimum_image(pos[:, 0] - state.intruder.position[0],
-                                 pos[:, 1] - state.intruder.position[1], system)
         # r (x) F is the same seen from either partner: (-r) (x) (-F)
-        ihalf = -0.5 * _outer(ddx, ddy, ip.force_x, ip.force_y)  # [C, 2, 2]
-        grain = grain.at[idx].add(ihalf, mode="drop")
+        ihalf = -0.5 * _outer(c.intruder_branch, c.intruder_force)  # [C, 2, 2]
+        grain = grain.at[c.intruder_neighbors].add(ihalf, mode="drop")
         intruder = jnp.sum(ihalf, axis=0)
     return dict(grain=grain, intruder=intruder)
+
+
+def stress_from_virial(virial: dict, system: System) -> dict:
+    """Divide `virial_from_contacts`'s tensors by each particle's area (the intruder's by
+    `pi R^2`): `per_particle_stress`'s tensors."""
+    area = jnp.pi * system.radius**2
+    r_big = system.intruder_radius
+    area_big = jnp.pi * r_big * r_big
+    return dict(grain=virial["grain"] / area[:, None, None],
+                intruder=virial["intruder"] / jnp.where(area_big > 0, area_big, 1.0))
 
 
 def per_particle_stress(state: State, system: System, lists: ContactLists,
@@ -170,13 +147,8 @@ def per_particle_stress(state: State, system: System, lists: ContactLists,
 
     **Returns:** dict with `grain` `[N, 2, 2]` and `intruder` `[2, 2]`.
     """
-    s = per_particle_virial(state, system, lists, params, dt, half_step)
-    area = jnp.pi * system.radius**2
-    grain = s["grain"] / area[:, None, None]
-    r_big = system.intruder_radius
-    area_big = jnp.pi * r_big * r_big
-    intruder = s["intruder"] / jnp.where(area_big > 0, area_big, 1.0)
-    return dict(grain=grain, intruder=intruder)
+    return stress_from_virial(per_particle_virial(state, system, lists, params, dt, half_step),
+                              system)
 
 
 def pressure_like(sigma_tensor):

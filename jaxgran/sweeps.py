@@ -31,6 +31,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from . import analysis
 from . import config as cfg
 from . import experiment
 from .batch import simulate_batch, stack
@@ -43,7 +44,8 @@ __all__ = ["fit_power_law", "fit_quadratic", "group_members", "plan", "read_scan
 
 #: columns of scan.csv after the varied keys
 SCAN_COLUMNS = ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
-                "n_grains", "wall_time_s", "batch", "error", "folder")
+                "n_grains", "wall_time_s", "batch", "error", "folder", "sigma_s", "sigma_s_err",
+                "intruder_stress_mean", "contacts_a_mean", "contacts_b_mean")
 
 
 def member_name(index: int, varied: dict) -> str:
@@ -66,12 +68,14 @@ def plan(config: dict) -> list[tuple[dict, dict]]:
 
 
 def group_members(prepared: list[dict]) -> list[list[int]]:
-    """Members that can share a batch: equal static shapes, `run.dt` and `run.sample_every`."""
+    """Members that can share a batch: equal static shapes, `run.dt`, `run.sample_every` and
+    analysis bins."""
     groups: dict = {}
     for k, p in enumerate(prepared):
         leaves, treedef = jax.tree_util.tree_flatten((p["system"], p["state"]))
         run = p["config"]["run"]
-        key = (treedef, tuple(np.shape(x) for x in leaves), run["dt"], run["sample_every"])
+        key = (treedef, tuple(np.shape(x) for x in leaves), run["dt"], run["sample_every"],
+               analysis.spec(p["config"]))
         groups.setdefault(key, []).append(k)
     return list(groups.values())
 
@@ -151,14 +155,18 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
                              stack([p["system"] for p in group]),
                              stack([p["params"] for p in group]), dt,
                              [p["steps"] for p in group], sample_every=sample_every,
-                             observe=experiment.observer(dt), guard=guard, progress=progress,
+                             observe=analysis.observer(dt, analysis.spec(first)), guard=guard,
+                             progress=progress,
                              devices=devices)
     summaries = []
     for p, k, result in zip(group, indices, results, strict=True):
         member_folder = folder / member_name(k, p["varied"])
-        samples = experiment._columns(result.samples) if result.samples else {}
-        experiment.write_timeseries(member_folder / "timeseries.csv", samples)
+        samples = result.samples or {}
+        experiment.write_timeseries(member_folder / "timeseries.csv",
+                                    experiment._columns(samples))
         extra = dict(source=p["source"], scan=dict(member=k, batch_size=len(group)))
+        # no field frames and no force-chain snapshot in a scan: `jaxgran run` a member
+        extra.update(experiment.write_analyses(member_folder, p["config"], samples))
         if result.error:
             extra["error"] = result.error
         # the wall time is the batch's until this member left it, shared with the others
@@ -241,7 +249,7 @@ def _linear_fit(design, y, error, names) -> dict:
 # the scan's own files
 
 
-def _series(rows: list[dict], axes: list[str]) -> dict[tuple, list[dict]]:
+def series_by_key(rows: list[dict], axes: list[str]) -> dict[tuple, list[dict]]:
     """Rows grouped by the varied keys other than the velocity."""
     others = [a for a in axes if a != "intruder.velocity"]
     series: dict = {}
@@ -260,7 +268,7 @@ def write_scan(folder: Path, rows: list[dict], axes: list[str]) -> None:
         writer.writerow({c: ("" if row.get(c) is None else row.get(c, "")) for c in columns})
     experiment._atomic_write(folder / "scan.csv", text.getvalue())
     fits = []
-    for key, members in _series(rows, axes).items():
+    for key, members in series_by_key(rows, axes).items():
         good = [r for r in members if not r["error"] and _finite(r["drag_mean"])]
         v = [r["velocity"] for r in good]
         f = [r["drag_mean"] for r in good]
@@ -284,7 +292,7 @@ def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5.5, 4))
-    for (key, members), fit in zip(_series(rows, axes).items(), fits, strict=True):
+    for (key, members), fit in zip(series_by_key(rows, axes).items(), fits, strict=True):
         good = [r for r in members if not r["error"] and _finite(r["drag_mean"])
                 and r["drag_mean"] > 0]
         if not good:

@@ -1,0 +1,361 @@
+"""The paper's analyses of a run (SPEC §4, Sections III A-E): what is sampled, and how it is
+reduced to the figures' numbers.
+
+Per sample (inside the jitted chunk, every `run.sample_every` steps, with the other samples;
+`observer`): the contacts of the step's last force evaluation are evaluated once
+(`contacts.sampled_contacts`) and give
+
+- `intruder_stress`: the intruder's scalar stress (Fig. 5's PDF is over its samples),
+- `profile_sum`, `profile_count` `[B]`, `grain_stress_mean`: the strip ahead of the intruder
+  (`stress_profile.strip_profile`, Fig. 4) and the system's mean stress,
+- `angle_count`, `angle_force` `[A]`: `N_ctheta` and `P_theta` of the sample
+  (`angular.angular_distribution`, Fig. 6),
+- `contacts_a`, `contacts_b`, `intruder_a`, `intruder_b`: the dumbbell contact types of Fig. 3
+  (`contacts.classify_dumbbell_contacts`),
+- `max_overlap` for the run's guard.
+
+Per frame (every `analysis.fields_every` steps, between chunks, `frame_fields`): the
+Glasser-Goldhirsch fields of `coarse_graining.py` on a grid in the intruder's frame, summed
+over the frames after the transient by `FieldAverage`.
+
+Reduction (`reduce_samples`, host side): samples after the transient (the same mask as
+`summary.json`'s drag) are averaged; `sigma_s` gets an error bar from 10 blocks of samples (the
+slope of each block's profile; the spread of those over sqrt(10)).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import coarse_graining as cg
+from .angular import angle_bins, angular_distribution
+from .contacts import classify_dumbbell_contacts, sampled_contacts
+from .neighbors import minimum_image
+from .observables import largest_overlap
+from .stress import pressure_like, stress_from_virial, virial_from_contacts
+from .stress_profile import decline_slope, profile_centres, strip_profile
+
+__all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "field_spec",
+           "force_network", "frame_fields", "observer", "reduce_samples", "sample_analyses",
+           "spec", "summary_keys"]
+
+#: per-sample keys of the analyses (beyond `timeseries.csv`'s columns), kept in `samples.npz`
+SAMPLE_KEYS = ("step", "intruder_stress", "profile_sum", "profile_count", "grain_stress_mean",
+               "angle_count", "angle_force", "contacts_a", "contacts_b", "intruder_a",
+               "intruder_b")
+
+
+@dataclasses.dataclass(frozen=True)
+class AnalysisSpec:
+    """The static knobs of the per-sample analyses (hashable: one compiled chunk per spec)."""
+
+    angle_bin: float = 10.0  # deg
+    profile_bin: float = 0.01  # m
+    profile_bins: int = 15
+
+
+@dataclasses.dataclass(frozen=True)
+class FieldSpec:
+    """The coarse-graining grid and kernel (hashable)."""
+
+    radius: float = 0.15  # m, the disk around the intruder
+    spacing: float = 0.005  # m
+    width: float = 0.01  # m, w
+    cutoff: float = 3.0  # in units of w
+
+
+def spec(config: dict) -> AnalysisSpec:
+    """The `AnalysisSpec` of a resolved config's `[analysis]` table."""
+    a = config["analysis"]
+    profile_bin = a.get("profile_bin") or config["grains"]["disk_diameter"]
+    return AnalysisSpec(angle_bin=float(a["angle_bin"]), profile_bin=float(profile_bin),
+                        profile_bins=max(1, math.ceil(a["profile_length"] / profile_bin - 1e-9)))
+
+
+def field_spec(config: dict) -> FieldSpec | None:
+    """The `FieldSpec` of a config, or None when `analysis.fields_every` is 0."""
+    a = config["analysis"]
+    if not a["fields_every"]:
+        return None
+    width = a.get("cg_width") or config["grains"]["disk_diameter"]
+    return FieldSpec(radius=float(a["cg_radius"]), spacing=float(a.get("cg_spacing") or width / 2),
+                     width=float(width), cutoff=float(a["cg_cutoff"]))
+
+
+def _direction(velocity):
+    """Unit direction of motion (+x for an intruder at rest)."""
+    speed = jnp.sqrt(jnp.sum(velocity * velocity))
+    return jnp.where(speed > 0, velocity / jnp.where(speed > 0, speed, 1.0),
+                     jnp.array([1.0, 0.0], velocity.dtype))
+
+
+def _relative(position, origin, system):
+    dx, dy = minimum_image(position[:, 0] - origin[0], position[:, 1] - origin[1], system)
+    return jnp.stack([dx, dy], -1)
+
+
+def _grain_mask(system):
+    return jnp.arange(system.n_particles) < system.n_mobile
+
+
+def sample_analyses(state, system, lists, params, dt, analysis: AnalysisSpec) -> dict:
+    """Everything `observer` samples, at one state. Jittable (`analysis` static)."""
+    c = sampled_contacts(state, system, lists, params, dt)
+    tensors = stress_from_virial(virial_from_contacts(c, system), system)
+    sigma = pressure_like(tensors["grain"])
+    direction = _direction(state.intruder.velocity)
+    radius = system.intruder_radius
+    profile = strip_profile(_relative(state.particles.position, state.intruder.position, system),
+                            sigma, _grain_mask(system), direction, radius, radius,
+                            analysis.profile_bin, analysis.profile_bins)
+    angles = angular_distribution(c.intruder_branch, c.intruder_normal, c.intruder_touching,
+                                  direction, radius, analysis.angle_bin)
+    return dict(intruder_stress=pressure_like(tensors["intruder"]),
+                profile_sum=profile["sum"], profile_count=profile["count"],
+                grain_stress_mean=profile["mean"], angle_count=angles["count"],
+                angle_force=angles["force_per_arc"], **classify_dumbbell_contacts(c, system))
+
+
+@functools.cache
+def observer(dt: float, analysis: AnalysisSpec | None = None):
+    """The extra sampled observables of a run (one function per `dt` and spec, so compiled
+    chunks are reused): the analyses above and the largest overlap over the smaller radius
+    (for the overlap guard)."""
+    analysis = analysis or AnalysisSpec()
+
+    def observe(state, system, lists, params):
+        return dict(sample_analyses(state, system, lists, params, dt, analysis),
+                    max_overlap=largest_overlap(state, system, lists))
+
+    return observe
+
+
+# --------------------------------------------------------------------------------------------
+# coarse-grained fields
+
+
+def _max_radius(system) -> float:
+    return float(np.max(np.asarray(system.radius)))
+
+
+@functools.partial(jax.jit, static_argnames=("fields", "grid", "max_grain_branch",
+                                             "max_intruder_branch"))
+def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, grid: cg.Grid,
+                  max_grain_branch: float, max_intruder_branch: float):
+    c = sampled_contacts(state, system, lists, params, dt)
+    p = state.particles
+    grain = _grain_mask(system)
+    density = cg.density_fields(grid, origin, p.position, system.radius, p.velocity,
+                                fields.width, fields.cutoff, system.lx, mask=grain)
+    pairs = cg.stress_field(grid, origin, jnp.take(p.position, c.pair_i, axis=0, mode="clip"),
+                            c.branch, c.force, fields.width, fields.cutoff, system.lx,
+                            mask=c.touching, max_branch=max_grain_branch)
+    # intruder pairs: i is the grain, j the intruder; the branch runs from the grain's centre
+    # to the intruder's, so the line integral passes through the intruder, as in Eq. (6)
+    near = cg.stress_field(grid, origin,
+                           jnp.take(p.position, c.intruder_neighbors, axis=0, mode="clip"),
+                           c.intruder_branch, c.intruder_force, fields.width, fields.cutoff,
+                           system.lx, mask=c.intruder_touching, max_branch=max_intruder_branch)
+    return dict(area_fraction=density["area_fraction"], momentum=density["momentum"],
+                stress=pairs["stress"] + near["stress"],
+                too_long=pairs["too_long"] + near["too_long"])
+
+
+def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=None) -> dict:
+    """The coarse-grained fields of one frame, in the intruder's frame (grid of
+    `coarse_graining.grid(fields.radius, fields.spacing)` centred on the intruder, or on
+    `origin` `[2]` when given).
+
+    Area fraction and momentum density from the disks and lobes (not walls, not the
+    intruder); the contact stress from every touching pair (grain-grain, grain-wall and
+    grain-intruder), with the forces of the step's last evaluation.
+
+    **Returns:** dict of numpy arrays `area_fraction [m, n]`, `momentum [m, n, 2]`,
+    `stress [m, n, 2, 2]`. **Raises:** `RuntimeError` when a touching pair was longer than
+    the stencil covers (it would have been dropped).
+    """
+    grid = cg.grid(fields.radius, fields.spacing)
+    r_max = _max_radius(system)
+    origin = state.intruder.position if origin is None else jnp.asarray(origin)
+    out = _frame_fields(state, system, lists, params, dt, origin, fields, grid, 2 * r_max,
+                        r_max + float(system.intruder_radius))
+    if int(out["too_long"]):
+        raise RuntimeError(f"{int(out['too_long'])} touching pairs were longer than the "
+                           "coarse-graining stencil covers (a bug: please report it)")
+    return {k: np.asarray(v) for k, v in out.items() if k != "too_long"}
+
+
+class FieldAverage:
+    """Running sums of `frame_fields` over frames; `result()` gives the time averages.
+
+    The velocity field is the ratio of the averages, `<momentum> / <area_fraction>` (NaN where
+    no grain ever came), not the average of per-frame ratios, so that a point a grain passes
+    only now and then is weighted by how often it is covered.
+    """
+
+    def __init__(self, fields: FieldSpec, sums: dict | None = None, frames: int = 0):
+        self.fields = fields
+        self.sums = sums
+        self.frames = frames
+
+    def add(self, frame: dict) -> None:
+        if self.sums is None:
+            self.sums = {k: np.array(v, dtype=np.float64) for k, v in frame.items()}
+        else:
+            for k, v in frame.items():
+                self.sums[k] += v
+        self.frames += 1
+
+    def result(self) -> dict:
+        """Time-averaged fields (empty dict before any frame)."""
+        if not self.frames:
+            return {}
+        grid = cg.grid(self.fields.radius, self.fields.spacing)
+        mean = {k: v / self.frames for k, v in self.sums.items()}
+        phi = mean["area_fraction"]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            velocity = np.where(phi[..., None] > 0, mean["momentum"] / phi[..., None], np.nan)
+        return dict(mean, velocity=velocity, pressure=np.asarray(cg.pressure(mean["stress"])),
+                    shear=np.asarray(cg.shear(mean["stress"])), inside=np.asarray(grid.inside),
+                    offsets_x=np.asarray(grid.offsets_x), offsets_y=np.asarray(grid.offsets_y),
+                    frames=np.asarray(self.frames))
+
+    def save(self, path) -> None:
+        """`fields.npz`: the averages, the grid and the raw sums (for a resumed run)."""
+        out = self.result()
+        if not out:
+            return
+        raw = {f"sum_{k}": v for k, v in self.sums.items()}
+        np.savez(path, **out, **raw, **{f"spec_{k}": v
+                                        for k, v in dataclasses.asdict(self.fields).items()})
+
+    def arrays(self) -> dict:
+        """The running sums as flat arrays (`sum_<field>`, `frames`), for a checkpoint."""
+        return dict({f"sum_{k}": v for k, v in (self.sums or {}).items()},
+                    frames=np.asarray(self.frames))
+
+    @classmethod
+    def from_arrays(cls, fields: FieldSpec, arrays: dict) -> FieldAverage:
+        """The inverse of `arrays`."""
+        sums = {k[4:]: np.array(v) for k, v in arrays.items() if k.startswith("sum_")}
+        return cls(fields, sums or None, int(arrays["frames"]))
+
+
+# --------------------------------------------------------------------------------------------
+# reduction of the samples
+
+
+def _block_slopes(samples: dict, keep, centres, n_blocks: int = 10) -> float:
+    """Standard error of `sigma_s` from the slopes of `n_blocks` consecutive blocks."""
+    index = np.flatnonzero(keep)
+    if len(index) < 2 * n_blocks:
+        return float("nan")
+    slopes = []
+    for block in np.array_split(index, n_blocks):
+        total = samples["profile_sum"][block].sum(0)
+        count = samples["profile_count"][block].sum(0)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            profile = np.where(count > 0, total / count, np.nan)
+        slopes.append(decline_slope(centres, profile,
+                                    samples["grain_stress_mean"][block].mean())["sigma_s"])
+    slopes = np.asarray(slopes)
+    slopes = slopes[np.isfinite(slopes)]
+    if len(slopes) < 2:
+        return float("nan")
+    return float(slopes.std(ddof=1) / math.sqrt(len(slopes)))
+
+
+def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 40) -> dict:
+    """The time-averaged analyses of a run's samples (host side).
+
+    **Arguments:** `samples` (arrays with a leading sample axis, keys `SAMPLE_KEYS`), `keep`
+    `[S]` bool (after the transient), `analysis`, `pdf_bins`.
+
+    **Returns:** a JSON-ready dict: `profile` (distance, sigma, count, system mean and the
+    fit), `sigma_s`, `sigma_s_err`, `angular` (bin centres, `N_ctheta`, `P_theta`),
+    `intruder_stress` (mean and PDF), `contact_types` (means per sample).
+    """
+    keep = np.asarray(keep, bool)
+    n = int(keep.sum())
+    centres = profile_centres(analysis.profile_bin, analysis.profile_bins)
+    total = samples["profile_sum"][keep].sum(0)
+    count = samples["profile_count"][keep].sum(0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        profile = np.where(count > 0, total / count, np.nan)
+    system_mean = float(samples["grain_stress_mean"][keep].mean()) if n else float("nan")
+    fit = decline_slope(centres, profile, system_mean)
+    _, theta = angle_bins(analysis.angle_bin)
+    stress = np.asarray(samples["intruder_stress"])[keep]
+    density, edges = (np.histogram(stress, bins=pdf_bins, density=True) if n
+                      else (np.zeros(0), np.zeros(0)))
+    types = {k: float(np.mean(samples[k][keep])) if n else float("nan")
+             for k in ("contacts_a", "contacts_b", "intruder_a", "intruder_b")}
+    return dict(
+        samples_averaged=n,
+        sigma_s=fit["sigma_s"], sigma_s_err=_block_slopes(samples, keep, centres),
+        profile=dict(distance=centres.tolist(), sigma=profile.tolist(), count=count.tolist(),
+                     system_mean=system_mean, bin_width=analysis.profile_bin, fit=fit),
+        angular=dict(theta=list(theta), bin_width=analysis.angle_bin,
+                     n_contacts=(samples["angle_count"][keep].mean(0) if n
+                                 else np.full(len(theta), np.nan)).tolist(),
+                     force_per_arc=(samples["angle_force"][keep].mean(0) if n
+                                    else np.full(len(theta), np.nan)).tolist()),
+        intruder_stress=dict(mean=float(stress.mean()) if n else float("nan"),
+                             pdf=density.tolist(), edges=edges.tolist()),
+        contact_types=types,
+    )
+
+
+def summary_keys(reduced: dict) -> dict:
+    """The scalars of `reduce_samples` that go into `summary.json` (and a scan's table)."""
+    types = reduced["contact_types"]
+    return dict(sigma_s=reduced["sigma_s"], sigma_s_err=reduced["sigma_s_err"],
+                intruder_stress_mean=reduced["intruder_stress"]["mean"],
+                contacts_a_mean=types["contacts_a"], contacts_b_mean=types["contacts_b"])
+
+
+# --------------------------------------------------------------------------------------------
+# the force network of one state (for the force-chain snapshot)
+
+
+@jax.jit
+def _network(state, system, lists, params, dt):
+    c = sampled_contacts(state, system, lists, params, dt)
+    p = state.particles.position
+    start = jnp.take(p, c.pair_i, axis=0, mode="clip")
+    near = jnp.take(p, c.intruder_neighbors, axis=0, mode="clip")
+    # each segment runs from i's centre along the minimum-image branch, so it never spans
+    # the periodic box
+    return dict(start=jnp.concatenate([start, near]),
+                end=jnp.concatenate([start - c.branch, near - c.intruder_branch]),
+                normal=jnp.concatenate([c.normal, c.intruder_normal]),
+                touching=jnp.concatenate([c.touching, c.intruder_touching]),
+                with_intruder=jnp.concatenate([jnp.zeros(c.touching.shape, bool),
+                                               jnp.ones(c.intruder_touching.shape, bool)]))
+
+
+def force_network(state, system, lists, params, dt) -> dict:
+    """The touching contacts of a state as segments between centres, with their normal forces.
+
+    **Returns:** dict of numpy arrays: `start`, `end` `[K, 2]` (m), `normal` `[K]` (N),
+    `with_intruder` `[K]` bool, and the particles: `position` `[N, 2]`, `radius` `[N]`,
+    `kind` `[N]` (0 disk, 1 lobe, 2 wall), `intruder_position` `[2]`, `intruder_radius`,
+    `lx`, `step`.
+    """
+    net = {k: np.asarray(v) for k, v in _network(state, system, lists, params, dt).items()}
+    on = net.pop("touching")
+    n = system.n_particles
+    kind = np.full(n, 2)
+    kind[:system.n_disks] = 0
+    kind[system.n_disks:system.n_mobile] = 1
+    return dict({k: v[on] for k, v in net.items()},
+                position=np.asarray(state.particles.position), radius=np.asarray(system.radius),
+                kind=kind, intruder_position=np.asarray(state.intruder.position),
+                intruder_radius=np.asarray(system.intruder_radius), lx=np.asarray(system.lx),
+                step=np.asarray(state.step))

@@ -1,0 +1,332 @@
+"""The paper's figures from output folders (matplotlib, written as PNG files).
+
+A run folder (`jaxgran run`) gives
+
+- `stress_profile.png` (Fig. 4): the time-averaged stress of the grains ahead of the
+  intruder against their distance from its surface, the least-squares line that gives
+  `sigma_s` over its fit range, and the system's mean stress;
+- `stress_pdf.png` (Fig. 5): the PDF of the intruder's stress over time;
+- `angular.png` (Fig. 6): `N_ctheta` and `P_theta` against the angle from the direction of
+  motion (0 deg front, +-180 deg rear, positive above);
+- `contact_types.png` (Fig. 3): dumbbell contacts of type a (both lobes on one partner) and
+  b (one lobe) against travel;
+- `fields.png` (Figs. 10, 11): the coarse-grained pressure, speed, |sigma_xy| and area
+  fraction in the intruder's frame, on the disk around it;
+- `force_chains.png`: the last state, grains to scale, each contact drawn as a line between
+  the centres whose width follows its normal force.
+
+A scan folder (`jaxgran scan`) gives `scan_panels.png` (Figs. 2, 7, 8, 9: drag, `sigma_s` and
+`N_c` against V on log axes, with error bars, one series per value of the other scanned keys;
+`F_D / D` too when the intruder's diameter is scanned), and the members' profiles, PDFs and
+angular distributions overlaid (`scan_profiles.png`, `scan_stress_pdf.png`,
+`scan_angular.png`). Every figure is written to a temporary name and renamed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_figures", "scan_figures"]
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig, path: Path) -> Path:
+    plt = _pyplot()
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.tight_layout()
+    fig.savefig(tmp, dpi=130)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def _nan(values) -> np.ndarray:
+    return np.array([np.nan if v is None else v for v in values], float)
+
+
+# --------------------------------------------------------------------------------------------
+# one run
+
+
+def draw_profile(ax, reduced: dict, label: str | None = None, fit: bool = True):
+    """Fig. 4 on `ax`: sigma against distance from the surface (and the fit and mean)."""
+    p = reduced["profile"]
+    d, sigma = np.asarray(p["distance"]), _nan(p["sigma"])
+    line = ax.plot(d, sigma, "o-", ms=3, lw=1, label=label)[0]
+    f = p["fit"]
+    if fit and f.get("slope") is not None and math.isfinite(f["slope"]):
+        x = d[d <= f["fit_end"] + 1e-12]
+        ax.plot(x, f["intercept"] + f["slope"] * x, "--", color=line.get_color(), lw=1)
+    if label is None and p["system_mean"] is not None:
+        ax.axhline(p["system_mean"], color="0.5", lw=0.8, ls=":", label="system mean")
+    ax.set_xlabel("distance from the intruder's surface (m)")
+    ax.set_ylabel("sigma (N/m)")
+    return line
+
+
+def draw_pdf(ax, reduced: dict, label: str | None = None):
+    """Fig. 5 on `ax`: the PDF Psi of the intruder's stress."""
+    s = reduced["intruder_stress"]
+    edges, pdf = np.asarray(s["edges"]), np.asarray(s["pdf"])
+    if len(pdf):
+        ax.step(0.5 * (edges[1:] + edges[:-1]), pdf, where="mid", label=label)
+    ax.set_xlabel("intruder stress sigma (N/m)")
+    ax.set_ylabel("PDF Psi")
+
+
+def draw_angular(axes, reduced: dict, label: str | None = None):
+    """Fig. 6 on two axes: N_ctheta and P_theta against theta."""
+    a = reduced["angular"]
+    theta = np.asarray(a["theta"])
+    axes[0].plot(theta, _nan(a["n_contacts"]), "o-", ms=3, lw=1, label=label)
+    axes[1].plot(theta, _nan(a["force_per_arc"]), "o-", ms=3, lw=1, label=label)
+    axes[0].set_ylabel(f"N_c,theta (per {a['bin_width']:g} deg)")
+    axes[1].set_ylabel("P_theta (N/m)")
+    for ax in axes:
+        ax.set_xlabel("theta (deg; 0 front, +-180 rear, > 0 above)")
+        ax.set_xlim(-180, 180)
+        ax.set_xticks(range(-180, 181, 90))
+        for edge in (-90, 90):
+            ax.axvline(edge, color="0.8", lw=0.8)
+
+
+def _title(config: dict) -> str:
+    return (f"V = {config['intruder']['velocity']:g} m/s, phi = {config['system']['phi']:g}, "
+            f"mu = {config['contact']['mu']:g}, dumbbells {config['system']['dumbbell_fraction']:g}"
+            f", D = {config['intruder']['diameter']:g} m")
+
+
+def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
+    plt = _pyplot()
+    title = _title(config)
+    out = []
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    draw_profile(ax, reduced)
+    fit = reduced["profile"]["fit"]
+    err = reduced.get("sigma_s_err")
+    ax.set_title(f"{title}\nsigma_s = {reduced['sigma_s']:.3g} +- "
+                 f"{err if err is not None else float('nan'):.2g} N/m^2 over "
+                 f"{fit['fit_bins']} bins" + ("" if fit["reached_mean"] else
+                                               " (never reaches the mean)"), fontsize=8)
+    ax.legend(fontsize=7)
+    out.append(_save(fig, folder / "stress_profile.png"))
+    fig, ax = plt.subplots(figsize=(5.5, 4))
+    draw_pdf(ax, reduced)
+    ax.set_title(title, fontsize=8)
+    out.append(_save(fig, folder / "stress_pdf.png"))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    draw_angular(axes, reduced)
+    fig.suptitle(title, fontsize=9)
+    out.append(_save(fig, folder / "angular.png"))
+    return out
+
+
+def _contact_types(folder: Path, config: dict, samples: dict) -> Path:
+    plt = _pyplot()
+    travel = config["intruder"]["velocity"] * config["run"]["dt"] * samples["step"]
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    ax.plot(travel, samples["contacts_a"], lw=0.8, label="a: both lobes on one partner")
+    ax.plot(travel, samples["contacts_b"], lw=0.8, label="b: one lobe")
+    ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
+    ax.set_xlabel("intruder travel (m)")
+    ax.set_ylabel("dumbbell contacts")
+    ax.set_title(_title(config), fontsize=8)
+    ax.legend(fontsize=7)
+    return _save(fig, folder / "contact_types.png")
+
+
+def draw_field(ax, fields: dict, name: str, label: str, cmap="viridis", intruder_radius=None):
+    """One field map on `ax`, in the intruder's frame, NaN outside the disk."""
+    values = np.asarray(fields[name], float)
+    if values.ndim == 3:  # a vector: its magnitude
+        values = np.hypot(values[..., 0], values[..., 1])
+    values = np.where(fields["inside"], values, np.nan)
+    x, y = fields["offsets_x"], fields["offsets_y"]
+    h = float(x[1] - x[0]) if len(x) > 1 else 1.0
+    image = ax.imshow(values, origin="lower", cmap=cmap,
+                      extent=(x[0] - h / 2, x[-1] + h / 2, y[0] - h / 2, y[-1] + h / 2))
+    if intruder_radius:
+        import matplotlib.patches as mpatches
+
+        ax.add_patch(mpatches.Circle((0, 0), intruder_radius, color="white", ec="k", lw=0.5))
+    ax.set_xlabel("x - x_I (m)")
+    ax.set_ylabel("y - y_I (m)")
+    ax.set_title(label, fontsize=9)
+    ax.figure.colorbar(image, ax=ax, shrink=0.85)
+
+
+def _fields(folder: Path, config: dict) -> Path:
+    plt = _pyplot()
+    with np.load(folder / "fields.npz") as z:
+        fields = {k: z[k] for k in z.files}
+    fig, axes = plt.subplots(2, 2, figsize=(9, 8))
+    radius = 0.5 * config["intruder"]["diameter"]
+    for ax, (name, label, cmap) in zip(axes.flat, (
+            ("pressure", "pressure P (N/m)", "inferno"),
+            ("velocity", "speed |v| (m/s)", "viridis"),
+            ("shear", "|sigma_xy| (N/m)", "magma"),
+            ("area_fraction", "area fraction phi", "cividis")), strict=True):
+        draw_field(ax, fields, name, label, cmap, radius)
+    fig.suptitle(f"{_title(config)}; {int(fields['frames'])} frames", fontsize=9)
+    return _save(fig, folder / "fields.png")
+
+
+def draw_force_chains(ax, atoms, network: dict, width: float = 3.0, window=None):
+    """The grains of `atoms` to scale and each contact of `network` (`analysis.force_network`)
+    as a line between centres, of width `width` points at the largest normal force."""
+    from matplotlib.collections import LineCollection
+
+    from .plots import draw_packing, zoom_window
+
+    window = zoom_window(atoms, window)
+    draw_packing(atoms, ax, window=window, colors={1: "#e4e4e4", 2: "#b0b0b0", 3: "#f2b0b0",
+                                                   4: "#ffd8a8"})
+    normal = np.asarray(network["normal"])
+    if len(normal):
+        segments = np.stack([network["start"], network["end"]], 1)
+        xlo, _, _, _ = (float(v) for v in atoms.box)
+        lx = float(network["lx"])
+        # the view is of the box: shift each segment's start into it, as the disks are
+        shift = xlo + np.mod(segments[:, 0, 0] - xlo, lx) - segments[:, 0, 0]
+        segments[:, :, 0] += shift[:, None]
+        lines = LineCollection(segments, linewidths=width * normal / normal.max(),
+                               colors="k", capstyle="round")
+        ax.add_collection(lines, autolim=False)
+    return ax
+
+
+def _force_chains(folder: Path, config: dict) -> Path:
+    from .lammps_data import read_data
+
+    plt = _pyplot()
+    atoms = read_data(folder / "final.data")
+    with np.load(folder / "snapshot.npz") as z:
+        network = {k: z[k] for k in z.files}
+    fig, ax = plt.subplots(figsize=(7, 6))
+    half = max(4 * config["intruder"]["diameter"], 0.05)
+    draw_force_chains(ax, atoms, network, window=half)
+    ax.set_title(f"{_title(config)}\nstep {int(network['step'])}: line width ~ normal force "
+                 f"(largest {float(np.max(network['normal'], initial=0)):.3g} N)", fontsize=8)
+    return _save(fig, folder / "force_chains.png")
+
+
+def run_figures(folder: str | Path) -> list[Path]:
+    """Every figure a run folder's files allow (see the module docstring).
+
+    **Returns:** the files written."""
+    from . import config as cfg
+
+    folder = Path(folder)
+    config = cfg.load(folder / "config.toml")
+    written = []
+    if (folder / "analysis.json").exists():
+        reduced = json.loads((folder / "analysis.json").read_text())
+        written += _run_stats(folder, config, reduced)
+    if (folder / "samples.npz").exists():
+        with np.load(folder / "samples.npz") as z:
+            samples = {k: z[k] for k in z.files}
+        written.append(_contact_types(folder, config, samples))
+    if (folder / "fields.npz").exists():
+        written.append(_fields(folder, config))
+    if (folder / "snapshot.npz").exists() and (folder / "final.data").exists():
+        written.append(_force_chains(folder, config))
+    return written
+
+
+# --------------------------------------------------------------------------------------------
+# a scan
+
+
+def _label(key) -> str:
+    return ", ".join(f"{a.split('.')[1]} = {v:g}" for a, v in key) or "all"
+
+
+def _finite(x) -> bool:
+    return isinstance(x, int | float) and math.isfinite(x)
+
+
+def _panel(ax, series, value, error, ylabel, scale=None):
+    for key, rows in series.items():
+        good = [r for r in rows if not r.get("error") and _finite(r.get(value))
+                and r[value] > 0]
+        if not good:
+            continue
+        good.sort(key=lambda r: r["velocity"])
+        v = np.array([r["velocity"] for r in good])
+        factor = np.array([scale(r) for r in good]) if scale else 1.0
+        y = np.array([r[value] for r in good]) / factor
+        e = (np.array([r[error] if _finite(r.get(error)) else 0.0 for r in good]) / factor
+             if error else None)
+        ax.errorbar(v, y, yerr=e, fmt="o-", ms=4, capsize=2, lw=1, label=_label(key))
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("V (m/s)")
+    ax.set_ylabel(ylabel)
+
+
+def _member_reduced(folder: Path, rows) -> list[tuple[dict, dict]]:
+    out = []
+    for row in rows:
+        path = folder / str(row["folder"]) / "analysis.json"
+        if path.exists():
+            out.append((row, json.loads(path.read_text())))
+    return out
+
+
+def scan_figures(folder: str | Path) -> list[Path]:
+    """The scan figures of a scan folder (see the module docstring). **Returns:** the files."""
+    from .sweeps import read_scan, scan_summary
+    from .sweeps import series_by_key as _series
+
+    plt = _pyplot()
+    folder = Path(folder)
+    rows = read_scan(folder)
+    axes_names = scan_summary(folder)["axes"]
+    for row in rows:
+        row["error"] = row.get("error") if isinstance(row.get("error"), str) else ""
+    series = _series(rows, axes_names)
+    panels = [("drag_mean", "drag_err", "F_D (N)", None),
+              ("sigma_s", "sigma_s_err", "sigma_s (N/m^2)", None),
+              ("contacts_mean", None, "N_c", None)]
+    if "intruder.diameter" in axes_names:
+        panels.insert(1, ("drag_mean", "drag_err", "F_D / D (N/m)",
+                          lambda r: r["intruder.diameter"]))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8))
+    for ax, (value, error, label, scale) in zip(axes, panels, strict=True):
+        _panel(ax, series, value, error, label, scale)
+    axes[0].legend(fontsize=7)
+    written = [_save(fig, folder / "scan_panels.png")]
+    members = _member_reduced(folder, rows)
+    if members:
+        def name(row):
+            return _label([(a, row[a]) for a in axes_names])
+
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        for row, reduced in members:
+            draw_profile(ax, reduced, label=name(row))
+        ax.legend(fontsize=6)
+        written.append(_save(fig, folder / "scan_profiles.png"))
+        fig, ax = plt.subplots(figsize=(6, 4.2))
+        for row, reduced in members:
+            draw_pdf(ax, reduced, label=name(row))
+        ax.legend(fontsize=6)
+        written.append(_save(fig, folder / "scan_stress_pdf.png"))
+        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        for row, reduced in members:
+            draw_angular(axes, reduced, label=name(row))
+        axes[0].legend(fontsize=6)
+        written.append(_save(fig, folder / "scan_angular.png"))
+    return written
