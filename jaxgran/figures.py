@@ -54,7 +54,13 @@ def _save(fig, path: Path) -> Path:
 
 
 def _nan(values) -> np.ndarray:
+    """A JSON list (null for NaN) as a float array."""
     return np.array([np.nan if v is None else v for v in values], float)
+
+
+def _num(value) -> float:
+    """A JSON number (null for NaN) as a float."""
+    return float("nan") if value is None else float(value)
 
 
 # --------------------------------------------------------------------------------------------
@@ -67,10 +73,10 @@ def draw_profile(ax, reduced: dict, label: str | None = None, fit: bool = True):
     d, sigma = np.asarray(p["distance"]), _nan(p["sigma"])
     line = ax.plot(d, sigma, "o-", ms=3, lw=1, label=label)[0]
     f = p["fit"]
-    if fit and f.get("slope") is not None and math.isfinite(f["slope"]):
-        x = d[d <= f["fit_end"] + 1e-12]
+    if fit and math.isfinite(_num(f.get("slope"))):
+        x = d[d <= _num(f["fit_end"]) + 1e-12]
         ax.plot(x, f["intercept"] + f["slope"] * x, "--", color=line.get_color(), lw=1)
-    if label is None and p["system_mean"] is not None:
+    if label is None and math.isfinite(_num(p["system_mean"])):
         ax.axhline(p["system_mean"], color="0.5", lw=0.8, ls=":", label="system mean")
     ax.set_xlabel("distance from the intruder's surface (m)")
     ax.set_ylabel("sigma (N/m)")
@@ -116,9 +122,8 @@ def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
     fig, ax = plt.subplots(figsize=(5.5, 4))
     draw_profile(ax, reduced)
     fit = reduced["profile"]["fit"]
-    err = reduced.get("sigma_s_err")
-    ax.set_title(f"{title}\nsigma_s = {reduced['sigma_s']:.3g} +- "
-                 f"{err if err is not None else float('nan'):.2g} N/m^2 over "
+    ax.set_title(f"{title}\nsigma_s = {_num(reduced['sigma_s']):.3g} +- "
+                 f"{_num(reduced.get('sigma_s_err')):.2g} N/m^2 over "
                  f"{fit['fit_bins']} bins" + ("" if fit["reached_mean"] else
                                                " (never reaches the mean)"), fontsize=8)
     ax.legend(fontsize=7)

@@ -26,11 +26,12 @@ def test_output_folder_has_the_contract_files(packing_file, tmp_path):
     config = small_config(packing_file, "run.steps=1000", "output.dump_every=500")
     summary = experiment.run(config, tmp_path, quiet=True)
     for name in ("config.toml", "summary.json", "timeseries.csv", "drag.png",
-                 "trajectory.dump"):
+                 "trajectory.dump") + experiment.ANALYSIS_FILES + experiment.FIGURES:
         assert (tmp_path / name).exists(), name
     on_disk = json.loads((tmp_path / "summary.json").read_text())
     for key in ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
-                "n_grains", "wall_time_s", "particle_steps_per_s"):
+                "n_grains", "wall_time_s", "particle_steps_per_s", "sigma_s", "sigma_s_err",
+                "intruder_stress_mean", "contacts_a_mean", "contacts_b_mean"):
         assert key in on_disk
     assert on_disk["steps"] == 1000 and on_disk["travel"] == pytest.approx(0.5 * 1000 * 2e-6)
     assert summary["drag_mean"] == on_disk["drag_mean"]
@@ -49,7 +50,8 @@ def test_output_folder_has_the_contract_files(packing_file, tmp_path):
     # `jaxgran plot DIR` remakes the figures of the folder
     (tmp_path / "drag.png").unlink()
     written = experiment.plot(tmp_path)
-    assert [p.name for p in written] == ["drag.png", "packing_first.png", "packing_last.png"]
+    assert [p.name for p in written] == (["drag.png"] + list(experiment.FIGURES)
+                                         + ["packing_first.png", "packing_last.png"])
     assert all(p.stat().st_size > 10_000 for p in written)
 
 
@@ -125,6 +127,16 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_p
     a = json.loads((whole / "summary.json").read_text())
     b = json.loads((broken / "summary.json").read_text())
     assert a["drag_mean"] == b["drag_mean"] and a["contacts_mean"] == b["contacts_mean"]
+    # the analyses too: per-sample arrays, their averages, and the fields summed over frames
+    # before (in the checkpoint) and after the kill
+    assert (broken / "analysis.json").read_text() == (whole / "analysis.json").read_text()
+    for name in ("samples.npz", "fields.npz"):
+        with np.load(whole / name) as za, np.load(broken / name) as zb:
+            assert za.files == zb.files
+            for key in za.files:
+                np.testing.assert_array_equal(za[key], zb[key], err_msg=f"{name}: {key}")
+    with np.load(whole / "fields.npz") as z:
+        assert int(z["frames"]) == 4  # frames at 1000 ... 4000 (run.transient = 0)
     from jaxgran.trajectory import read_frames
 
     frames_a, frames_b = read_frames(whole / "trajectory.dump"), read_frames(
