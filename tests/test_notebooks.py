@@ -9,6 +9,9 @@ nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+#: a line each notebook prints only when it got to its end with results
+FINISHED = {"gradients_and_calibration.ipynb": "recovered k_n",
+            "drag_study.ipynb": "mean contacts of type a / b"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
@@ -20,5 +23,5 @@ def test_notebook_runs(path, monkeypatch):
     client.execute()  # raises CellExecutionError with the cell's traceback on any failure
     outputs = "".join(o.get("text", "") for cell in notebook.cells if cell.cell_type == "code"
                       for o in cell.get("outputs", []))
-    assert "recovered k_n" in outputs
+    assert FINISHED[path.name] in outputs
     assert os.environ["JAXGRAN_FAST"] == "1"

@@ -48,6 +48,17 @@ def test_a_batched_scan_equals_separate_runs(packing_file, scanned, tmp_path):
             # the lists may be rebuilt at other steps in a batch: sums in another order
             np.testing.assert_allclose(b[name], a[name], rtol=0, atol=1e-9 * scale)
         assert np.abs(a["drag"]).max() > 0  # the intruder did touch grains
+        # the analyses sampled in the batch are the single run's
+        sa = experiment.load_samples(tmp_path / f"single_{v}" / "samples.npz")
+        sb = experiment.load_samples(folder / row["folder"] / "samples.npz")
+        assert sorted(sa) == sorted(sb)
+        for name in ("step", "profile_count", "angle_count", "contacts_a", "contacts_b",
+                     "intruder_a", "intruder_b"):
+            np.testing.assert_array_equal(sb[name], sa[name], err_msg=name)
+        for name in ("intruder_stress", "profile_sum", "grain_stress_mean", "angle_force"):
+            scale = max(np.abs(sa[name]).max(), 1e-12)
+            np.testing.assert_allclose(sb[name], sa[name], rtol=0, atol=1e-9 * scale,
+                                       err_msg=name)
 
 
 def test_member_folders_have_the_run_contract_and_the_scan_table_its_rows(scanned):
@@ -64,6 +75,24 @@ def test_member_folders_have_the_run_contract_and_the_scan_table_its_rows(scanne
         assert summary["drag_mean"] == pytest.approx(row["drag_mean"], rel=1e-15)
     assert (folder / "drag_vs_velocity.png").stat().st_size > 1000
     assert json.loads((folder / "scan.json").read_text())["fits"][0]["fitted"] == 2
+    for row in table:
+        assert "sigma_s" in row and (folder / row["folder"] / "analysis.json").exists()
+
+
+def test_plot_of_a_scan_folder_makes_the_scan_figures(scanned):
+    """`jaxgran plot SCAN_DIR`: the panels against V, the members' overlays, and each
+    member's own figures (no fields or force chains: scans keep no frames)."""
+    folder, rows = scanned
+    written = experiment.plot(folder)
+    names = [p.relative_to(folder).as_posix() for p in written]
+    assert names[:4] == ["scan_panels.png", "scan_profiles.png", "scan_stress_pdf.png",
+                         "scan_angular.png"]
+    for row in rows:
+        for figure in ("drag.png", "stress_profile.png", "stress_pdf.png", "angular.png",
+                       "contact_types.png"):
+            assert f"{row['folder']}/{figure}" in names
+        assert f"{row['folder']}/fields.png" not in names
+    assert all(p.stat().st_size > 5000 for p in written)
 
 
 def test_sharded_over_two_host_devices_equals_unsharded(packing_file, tmp_path):
