@@ -144,27 +144,77 @@ def _max_radius(system) -> float:
     return float(np.max(np.asarray(system.radius)))
 
 
+def _near(position, origin, system, reach):
+    """`[N]` bool: within a square of half-width `reach` around `origin` (minimum image)."""
+    d = _relative(position, origin, system)
+    return (jnp.abs(d[:, 0]) <= reach) & (jnp.abs(d[:, 1]) <= reach)
+
+
+def _reaches(grid: cg.Grid, fields: FieldSpec, max_branch: float) -> float:
+    """How far from the origin a particle or a contact's first centre can be and still
+    reach a grid point."""
+    return grid.half_count * grid.spacing + fields.cutoff * fields.width + max_branch
+
+
+@functools.partial(jax.jit, static_argnames=("fields", "grid", "max_branch"))
+def _near_counts(state, system, lists, origin, fields: FieldSpec, grid: cg.Grid,
+                 max_branch: float):
+    """How many particles and grain-pair candidates can reach the grid (host sizes the
+    selection with these)."""
+    reach = _reaches(grid, fields, max_branch)
+    position = state.particles.position
+    near = _near(position, origin, system, reach)
+    near_pair = lists.candidate & jnp.take(near, lists.pair_i, mode="fill", fill_value=False)
+    return jnp.sum(near), jnp.sum(near_pair)
+
+
+def _select(mask, capacity: int):
+    """Indices `[capacity]` of the True entries of `mask` (padded with `len(mask)`)."""
+    return jnp.nonzero(mask, size=capacity, fill_value=mask.shape[0])[0]
+
+
 @functools.partial(jax.jit, static_argnames=("fields", "grid", "max_grain_branch",
-                                             "max_intruder_branch"))
+                                             "max_intruder_branch", "n_particles", "n_pairs"))
 def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, grid: cg.Grid,
-                  max_grain_branch: float, max_intruder_branch: float):
+                  max_grain_branch: float, max_intruder_branch: float, n_particles: int,
+                  n_pairs: int):
     c = sampled_contacts(state, system, lists, params, dt)
     p = state.particles
     grain = _grain_mask(system)
-    density = cg.density_fields(grid, origin, p.position, system.radius, p.velocity,
-                                fields.width, fields.cutoff, system.lx, mask=grain)
-    pairs = cg.stress_field(grid, origin, jnp.take(p.position, c.pair_i, axis=0, mode="clip"),
-                            c.branch, c.force, fields.width, fields.cutoff, system.lx,
-                            mask=c.touching, max_branch=max_grain_branch)
+    # only what can reach the grid is deposited (the rest would be dropped off the grid): on
+    # a paper-size box that is about 1% of the particles and pairs
+    reach = _reaches(grid, fields, max_grain_branch)
+    near = _near(p.position, origin, system, reach)
+    chosen = _select(near & grain, n_particles)
+    density = cg.density_fields(grid, origin, jnp.take(p.position, chosen, axis=0, mode="clip"),
+                                jnp.take(system.radius, chosen, mode="clip"),
+                                jnp.take(p.velocity, chosen, axis=0, mode="clip"),
+                                fields.width, fields.cutoff, system.lx,
+                                mask=chosen < system.n_particles)
+    near_pair = c.touching & jnp.take(near, c.pair_i, mode="fill", fill_value=False)
+    pairs = _select(near_pair, n_pairs)
+    valid = pairs < near_pair.shape[0]
+    x_i = jnp.take(p.position, jnp.take(c.pair_i, pairs, mode="clip"), axis=0, mode="clip")
+    stress = cg.stress_field(grid, origin, x_i, jnp.take(c.branch, pairs, axis=0, mode="clip"),
+                             jnp.take(c.force, pairs, axis=0, mode="clip"), fields.width,
+                             fields.cutoff, system.lx, mask=valid,
+                             max_branch=max_grain_branch)
     # intruder pairs: i is the grain, j the intruder; the branch runs from the grain's centre
     # to the intruder's, so the line integral passes through the intruder, as in Eq. (6)
-    near = cg.stress_field(grid, origin,
-                           jnp.take(p.position, c.intruder_neighbors, axis=0, mode="clip"),
-                           c.intruder_branch, c.intruder_force, fields.width, fields.cutoff,
-                           system.lx, mask=c.intruder_touching, max_branch=max_intruder_branch)
+    near_intruder = cg.stress_field(
+        grid, origin, jnp.take(p.position, c.intruder_neighbors, axis=0, mode="clip"),
+        c.intruder_branch, c.intruder_force, fields.width, fields.cutoff, system.lx,
+        mask=c.intruder_touching, max_branch=max_intruder_branch)
     return dict(area_fraction=density["area_fraction"], momentum=density["momentum"],
-                stress=pairs["stress"] + near["stress"],
-                too_long=pairs["too_long"] + near["too_long"])
+                stress=stress["stress"] + near_intruder["stress"],
+                too_long=stress["too_long"] + near_intruder["too_long"],
+                missed=(jnp.sum(near & grain) > n_particles) | (jnp.sum(near_pair) > n_pairs))
+
+
+def _bucket(count: int) -> int:
+    """A selection size for `count` entries: the next power of two of 1.25 count (few sizes,
+    so few compilations, and room to grow between frames)."""
+    return 1 << max(4, math.ceil(math.log2(1.25 * count + 1)))
 
 
 def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=None) -> dict:
@@ -174,21 +224,27 @@ def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=Non
 
     Area fraction and momentum density from the disks and lobes (not walls, not the
     intruder); the contact stress from every touching pair (grain-grain, grain-wall and
-    grain-intruder), with the forces of the step's last evaluation.
+    grain-intruder), with the forces of the step's last evaluation. Only the particles and
+    pairs that can reach the grid are evaluated; their number is counted first and the
+    selection sized from it (`_bucket`), so none is left out.
 
     **Returns:** dict of numpy arrays `area_fraction [m, n]`, `momentum [m, n, 2]`,
     `stress [m, n, 2, 2]`. **Raises:** `RuntimeError` when a touching pair was longer than
-    the stencil covers (it would have been dropped).
+    the stencil covers or the selection missed something (it would have been dropped).
     """
     grid = cg.grid(fields.radius, fields.spacing)
     r_max = _max_radius(system)
     origin = state.intruder.position if origin is None else jnp.asarray(origin)
+    n_particles, n_pairs = (int(v) for v in _near_counts(state, system, lists, origin, fields,
+                                                          grid, 2 * r_max))
     out = _frame_fields(state, system, lists, params, dt, origin, fields, grid, 2 * r_max,
-                        r_max + float(system.intruder_radius))
-    if int(out["too_long"]):
-        raise RuntimeError(f"{int(out['too_long'])} touching pairs were longer than the "
-                           "coarse-graining stencil covers (a bug: please report it)")
-    return {k: np.asarray(v) for k, v in out.items() if k != "too_long"}
+                        r_max + float(system.intruder_radius), _bucket(n_particles),
+                        _bucket(n_pairs))
+    if int(out["too_long"]) or bool(out["missed"]):
+        raise RuntimeError(f"coarse-graining: {int(out['too_long'])} touching pairs longer "
+                           "than the stencil covers, or particles or pairs beyond the "
+                           f"selection ({bool(out['missed'])}) (a bug: please report it)")
+    return {k: np.asarray(v) for k, v in out.items() if k not in ("too_long", "missed")}
 
 
 class FieldAverage:

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxgran import analysis, angular, contacts, stress, stress_profile
+from jaxgran import analysis, angular, coarse_graining, contacts, stress, stress_profile
 from jaxgran import intruder as intruder_mod
 
 # --------------------------------------------------------------------------------------------
@@ -243,9 +243,33 @@ def test_jitted_analyses_equal_eager(sampled):
                                    err_msg=key)
     fields = analysis.FieldSpec(radius=0.05, spacing=0.005, width=0.01, cutoff=3.0)
     jitted = analysis.frame_fields(state, system, lists, params, dt, fields)
+    # the reference: every particle and pair, no selection near the grid, no jit
     with jax.disable_jit():
-        plain = analysis.frame_fields(state, system, lists, params, dt, fields)
+        c = contacts.sampled_contacts(state, system, lists, params, dt)
+        grid = coarse_graining.grid(fields.radius, fields.spacing)
+        origin = state.intruder.position
+        p = state.particles
+        grain = np.arange(system.n_particles) < system.n_mobile
+        density = coarse_graining.density_fields(grid, origin, p.position, system.radius,
+                                                  p.velocity, fields.width, fields.cutoff,
+                                                  system.lx, mask=grain)
+        r_max = float(np.max(np.asarray(system.radius)))
+        plain_stress = (
+            coarse_graining.stress_field(grid, origin, p.position[c.pair_i.clip(0, len(grain) - 1)],
+                                         c.branch, c.force, fields.width, fields.cutoff,
+                                         system.lx, mask=c.touching,
+                                         max_branch=2 * r_max)["stress"]
+            + coarse_graining.stress_field(
+                grid, origin, p.position[c.intruder_neighbors.clip(0, len(grain) - 1)],
+                c.intruder_branch, c.intruder_force, fields.width, fields.cutoff, system.lx,
+                mask=c.intruder_touching,
+                max_branch=r_max + float(system.intruder_radius))["stress"])
+    plain = dict(area_fraction=density["area_fraction"], momentum=density["momentum"],
+                 stress=plain_stress)
+    selected = int(np.sum(np.asarray(c.touching)))
+    assert selected > 0
     for key in jitted:
-        scale = float(np.abs(plain[key]).max())
-        np.testing.assert_allclose(jitted[key], plain[key], rtol=0, atol=1e-11 * scale,
-                                   err_msg=key)
+        scale = float(np.abs(np.asarray(plain[key])).max())
+        assert scale > 0
+        np.testing.assert_allclose(jitted[key], np.asarray(plain[key]), rtol=0,
+                                   atol=1e-11 * scale, err_msg=key)
