@@ -35,7 +35,7 @@ import numpy as np
 
 from . import coarse_graining as cg
 from .angular import angle_bins, angular_distribution
-from .contacts import classify_dumbbell_contacts, sampled_contacts
+from .contacts import pair_branch, classify_dumbbell_contacts, sampled_contacts
 from .neighbors import minimum_image
 from .observables import largest_overlap
 from .stress import pressure_like, stress_from_virial, virial_from_contacts
@@ -164,8 +164,13 @@ def _near_counts(state, system, lists, origin, fields: FieldSpec, grid: cg.Grid,
     reach = _reaches(grid, fields, max_branch)
     position = state.particles.position
     near = _near(position, origin, system, reach)
-    near_pair = lists.candidate & jnp.take(near, lists.pair_i, mode="fill", fill_value=False)
-    return jnp.sum(near), jnp.sum(near_pair)
+    # touching as the contact law decides it (`rsq < (r_i + r_j)^2`), with a margin so that
+    # the count is never below the pairs the law finds touching
+    branch = pair_branch(position, lists.pair_i, lists.pair_j, system)
+    reach_sq = (lists.radius_i + lists.radius_j) ** 2 * (1.0 + 1e-9)
+    touching = lists.candidate & (jnp.sum(branch * branch, axis=-1) < reach_sq)
+    near_pair = touching & jnp.take(near, lists.pair_i, mode="fill", fill_value=False)
+    return jnp.sum(near & _grain_mask(system)), jnp.sum(near_pair)
 
 
 def _select(mask, capacity: int):
@@ -212,9 +217,11 @@ def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, g
 
 
 def _bucket(count: int) -> int:
-    """A selection size for `count` entries: the next power of two of 1.25 count (few sizes,
-    so few compilations, and room to grow between frames)."""
-    return 1 << max(4, math.ceil(math.log2(1.25 * count + 1)))
+    """A selection size for `count` entries: 1.1 count rounded up to a quarter of its power of
+    two (at most ~35% padding, few distinct sizes so few compilations)."""
+    target = 1.1 * count + 16
+    quarter = 1 << max(2, math.floor(math.log2(target)) - 2)
+    return int(math.ceil(target / quarter) * quarter)
 
 
 def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=None) -> dict:
@@ -327,6 +334,17 @@ def _block_slopes(samples: dict, keep, centres, n_blocks: int = 10) -> float:
     return float(slopes.std(ddof=1) / math.sqrt(len(slopes)))
 
 
+def _stress_pdf(stress, bins: int):
+    """PDF of the positive stresses on logarithmic bins (the samples in compression: an
+    intruder touching nothing has zero stress, a spike that a PDF of the loaded states leaves
+    out; its share is `loaded_fraction`). Normalized over the positive samples."""
+    loaded = stress[stress > 0]
+    if len(loaded) < 2 or loaded.min() == loaded.max():
+        return np.zeros(0), np.zeros(0)
+    edges = np.geomspace(loaded.min(), loaded.max() * (1 + 1e-12), bins + 1)
+    return np.histogram(loaded, bins=edges, density=True)
+
+
 def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 40) -> dict:
     """The time-averaged analyses of a run's samples (host side).
 
@@ -335,7 +353,9 @@ def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 
 
     **Returns:** a JSON-ready dict: `profile` (distance, sigma, count, system mean and the
     fit), `sigma_s`, `sigma_s_err`, `angular` (bin centres, `N_ctheta`, `P_theta`),
-    `intruder_stress` (mean and PDF), `contact_types` (means per sample).
+    `intruder_stress` (mean over all samples, `loaded_fraction` of samples in compression,
+    and the PDF of the loaded samples on log bins: `pdf`, `edges`), `contact_types` (means per
+    sample).
     """
     keep = np.asarray(keep, bool)
     n = int(keep.sum())
@@ -348,8 +368,7 @@ def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 
     fit = decline_slope(centres, profile, system_mean)
     _, theta = angle_bins(analysis.angle_bin)
     stress = np.asarray(samples["intruder_stress"])[keep]
-    density, edges = (np.histogram(stress, bins=pdf_bins, density=True) if n
-                      else (np.zeros(0), np.zeros(0)))
+    density, edges = _stress_pdf(stress, pdf_bins)
     types = {k: float(np.mean(samples[k][keep])) if n else float("nan")
              for k in ("contacts_a", "contacts_b", "intruder_a", "intruder_b")}
     return dict(
@@ -363,6 +382,7 @@ def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 
                      force_per_arc=(samples["angle_force"][keep].mean(0) if n
                                     else np.full(len(theta), np.nan)).tolist()),
         intruder_stress=dict(mean=float(stress.mean()) if n else float("nan"),
+                             loaded_fraction=float(np.mean(stress > 0)) if n else float("nan"),
                              pdf=density.tolist(), edges=edges.tolist()),
         contact_types=types,
     )

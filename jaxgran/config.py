@@ -151,7 +151,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "profile_length": _f(0.15, 0.0, None, low_open=True,
                              doc="how far ahead of the intruder's surface the profile goes (m)"),
         "pdf_bins": _i(40, 2, 10_000, doc="bins of the intruder's stress PDF"),
-        "fields_every": _i(1000, 0, None,
+        "fields_every": _i(2000, 0, None,
                            doc="steps between frames of the coarse-grained fields (0: none)"),
         "cg_width": _f(None, 0.0, None, low_open=True, optional=True,
                        doc="width w of the Gaussian coarse-graining kernel (m; default d)"),

@@ -33,7 +33,8 @@ from .intruder import intruder_pairs
 from .neighbors import ContactLists, minimum_image
 from .state import State, System
 
-__all__ = ["Contacts", "classify_dumbbell_contacts", "force_velocities", "sampled_contacts"]
+__all__ = ["Contacts", "classify_dumbbell_contacts", "force_velocities", "pair_branch",
+           "sampled_contacts"]
 
 
 @jax.tree_util.register_dataclass
@@ -93,7 +94,8 @@ def force_velocities(state: State, system: System, dt, half_step: bool | None = 
     return velocity, spin
 
 
-def _pair_branch(position, i, j, system: System):
+def pair_branch(position, i, j, system: System):
+    """`[K, 2]` branch vectors `x_i - x_j` (minimum image) of the pairs `(i, j)`."""
     dx, dy = minimum_image(
         jnp.take(position[:, 0], i, mode="clip") - jnp.take(position[:, 0], j, mode="clip"),
         jnp.take(position[:, 1], i, mode="clip") - jnp.take(position[:, 1], j, mode="clip"),
@@ -130,7 +132,7 @@ def sampled_contacts(state: State, system: System, lists: ContactLists, params: 
                     jnp.zeros(idx.shape + (2,), position.dtype), zeros, zeros > 0)
     return Contacts(
         pair_i=lists.pair_i, pair_j=lists.pair_j,
-        branch=_pair_branch(position, lists.pair_i, lists.pair_j, system),
+        branch=pair_branch(position, lists.pair_i, lists.pair_j, system),
         force=jnp.stack([pairs.force_x, pairs.force_y], -1),
         normal=pairs.normal_force, touching=pairs.touching,
         intruder_neighbors=idx, intruder_branch=intruder[0], intruder_force=intruder[1],

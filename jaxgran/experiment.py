@@ -478,12 +478,9 @@ def plot(out_dir: str | Path) -> list[Path]:
 
 
 def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
-    import matplotlib
+    from .figures import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = subplots(figsize=(6, 3.5))
     travelled = velocity_of(config) * config["run"]["dt"] * np.asarray(samples["step"], float)
     ax.plot(travelled, samples["drag"], lw=0.6)
     ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
@@ -494,7 +491,6 @@ def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
     fig.tight_layout()
     tmp = folder / "drag.png.tmp.png"
     fig.savefig(tmp, dpi=120)
-    plt.close(fig)
     os.replace(tmp, folder / "drag.png")
 
 

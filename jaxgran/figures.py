@@ -34,21 +34,21 @@ import numpy as np
 __all__ = ["run_figures", "scan_figures"]
 
 
-def _pyplot():
-    import matplotlib
+def subplots(*args, **kwargs):
+    """`(figure, axes)` as `pyplot.subplots` gives, on a bare `matplotlib.figure.Figure`:
+    no pyplot state and no backend switch, so figures are written the same from a script, a
+    worker process or a notebook (whose inline backend stays as it was)."""
+    from matplotlib.figure import Figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    figsize = kwargs.pop("figsize", None)
+    fig = Figure(figsize=figsize)
+    return fig, fig.subplots(*args, **kwargs)
 
 
 def _save(fig, path: Path) -> Path:
-    plt = _pyplot()
     tmp = path.with_name(path.name + ".tmp.png")
     fig.tight_layout()
     fig.savefig(tmp, dpi=130)
-    plt.close(fig)
     os.replace(tmp, path)
     return path
 
@@ -88,9 +88,16 @@ def draw_pdf(ax, reduced: dict, label: str | None = None):
     s = reduced["intruder_stress"]
     edges, pdf = np.asarray(s["edges"]), np.asarray(s["pdf"])
     if len(pdf):
-        ax.step(0.5 * (edges[1:] + edges[:-1]), pdf, where="mid", label=label)
-    ax.set_xlabel("intruder stress sigma (N/m)")
-    ax.set_ylabel("PDF Psi")
+        centres = np.sqrt(edges[1:] * edges[:-1])
+        shown = pdf > 0
+        loaded = _num(s.get("loaded_fraction"))
+        text = f"{label}: " if label else ""
+        ax.plot(centres[shown], pdf[shown], "o-", ms=3, lw=1,
+                label=f"{text}loaded {100 * loaded:.0f}% of the time")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+    ax.set_xlabel("intruder stress sigma (N/m), samples in compression")
+    ax.set_ylabel("PDF Psi (m/N)")
 
 
 def draw_angular(axes, reduced: dict, label: str | None = None):
@@ -116,10 +123,9 @@ def _title(config: dict) -> str:
 
 
 def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
-    plt = _pyplot()
     title = _title(config)
     out = []
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = subplots(figsize=(5.5, 4))
     draw_profile(ax, reduced)
     fit = reduced["profile"]["fit"]
     ax.set_title(f"{title}\nsigma_s = {_num(reduced['sigma_s']):.3g} +- "
@@ -128,11 +134,13 @@ def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
                                                " (never reaches the mean)"), fontsize=8)
     ax.legend(fontsize=7)
     out.append(_save(fig, folder / "stress_profile.png"))
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = subplots(figsize=(5.5, 4))
     draw_pdf(ax, reduced)
     ax.set_title(title, fontsize=8)
+    if ax.get_lines():
+        ax.legend(fontsize=7)
     out.append(_save(fig, folder / "stress_pdf.png"))
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = subplots(1, 2, figsize=(10, 3.8))
     draw_angular(axes, reduced)
     fig.suptitle(title, fontsize=9)
     out.append(_save(fig, folder / "angular.png"))
@@ -140,9 +148,8 @@ def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
 
 
 def _contact_types(folder: Path, config: dict, samples: dict) -> Path:
-    plt = _pyplot()
     travel = config["intruder"]["velocity"] * config["run"]["dt"] * samples["step"]
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+    fig, ax = subplots(figsize=(6, 3.5))
     ax.plot(travel, samples["contacts_a"], lw=0.8, label="a: both lobes on one partner")
     ax.plot(travel, samples["contacts_b"], lw=0.8, label="b: one lobe")
     ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
@@ -174,10 +181,9 @@ def draw_field(ax, fields: dict, name: str, label: str, cmap="viridis", intruder
 
 
 def _fields(folder: Path, config: dict) -> Path:
-    plt = _pyplot()
     with np.load(folder / "fields.npz") as z:
         fields = {k: z[k] for k in z.files}
-    fig, axes = plt.subplots(2, 2, figsize=(9, 8))
+    fig, axes = subplots(2, 2, figsize=(9, 8))
     radius = 0.5 * config["intruder"]["diameter"]
     for ax, (name, label, cmap) in zip(axes.flat, (
             ("pressure", "pressure P (N/m)", "inferno"),
@@ -216,11 +222,10 @@ def draw_force_chains(ax, atoms, network: dict, width: float = 3.0, window=None)
 def _force_chains(folder: Path, config: dict) -> Path:
     from .lammps_data import read_data
 
-    plt = _pyplot()
     atoms = read_data(folder / "final.data")
     with np.load(folder / "snapshot.npz") as z:
         network = {k: z[k] for k in z.files}
-    fig, ax = plt.subplots(figsize=(7, 6))
+    fig, ax = subplots(figsize=(7, 6))
     half = max(4 * config["intruder"]["diameter"], 0.05)
     draw_force_chains(ax, atoms, network, window=half)
     ax.set_title(f"{_title(config)}\nstep {int(network['step'])}: line width ~ normal force "
@@ -282,6 +287,16 @@ def _panel(ax, series, value, error, ylabel, scale=None):
     ax.set_ylabel(ylabel)
 
 
+def _log_if_wide(ax, ratio: float = 30.0) -> None:
+    """A log y axis when the curves span more than `ratio` (members of a scan differ by
+    orders of magnitude; on a linear axis all but the largest lie flat at zero)."""
+    values = np.concatenate([np.asarray(line.get_ydata(), float) for line in ax.get_lines()]
+                            or [np.zeros(0)])
+    positive = values[np.isfinite(values) & (values > 0)]
+    if len(positive) and positive.max() > ratio * np.percentile(positive, 10):
+        ax.set_yscale("log")
+
+
 def _member_reduced(folder: Path, rows) -> list[tuple[dict, dict]]:
     out = []
     for row in rows:
@@ -296,7 +311,6 @@ def scan_figures(folder: str | Path) -> list[Path]:
     from .sweeps import read_scan, scan_summary
     from .sweeps import series_by_key as _series
 
-    plt = _pyplot()
     folder = Path(folder)
     rows = read_scan(folder)
     axes_names = scan_summary(folder)["axes"]
@@ -309,7 +323,7 @@ def scan_figures(folder: str | Path) -> list[Path]:
     if "intruder.diameter" in axes_names:
         panels.insert(1, ("drag_mean", "drag_err", "F_D / D (N/m)",
                           lambda r: r["intruder.diameter"]))
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8))
+    fig, axes = subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8))
     for ax, (value, error, label, scale) in zip(axes, panels, strict=True):
         _panel(ax, series, value, error, label, scale)
     axes[0].legend(fontsize=7)
@@ -319,17 +333,18 @@ def scan_figures(folder: str | Path) -> list[Path]:
         def name(row):
             return _label([(a, row[a]) for a in axes_names])
 
-        fig, ax = plt.subplots(figsize=(6, 4.2))
+        fig, ax = subplots(figsize=(6, 4.2))
         for row, reduced in members:
             draw_profile(ax, reduced, label=name(row))
+        _log_if_wide(ax)
         ax.legend(fontsize=6)
         written.append(_save(fig, folder / "scan_profiles.png"))
-        fig, ax = plt.subplots(figsize=(6, 4.2))
+        fig, ax = subplots(figsize=(6, 4.2))
         for row, reduced in members:
             draw_pdf(ax, reduced, label=name(row))
         ax.legend(fontsize=6)
         written.append(_save(fig, folder / "scan_stress_pdf.png"))
-        fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+        fig, axes = subplots(1, 2, figsize=(11, 4))
         for row, reduced in members:
             draw_angular(axes, reduced, label=name(row))
         axes[0].legend(fontsize=6)

@@ -286,12 +286,9 @@ def _finite(x) -> bool:
 
 
 def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]) -> None:
-    import matplotlib
+    from .figures import subplots
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5.5, 4))
+    fig, ax = subplots(figsize=(5.5, 4))
     for (key, members), fit in zip(series_by_key(rows, axes).items(), fits, strict=True):
         good = [r for r in members if not r["error"] and _finite(r["drag_mean"])
                 and r["drag_mean"] > 0]
@@ -320,7 +317,6 @@ def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]
     fig.tight_layout()
     tmp = folder / "drag_vs_velocity.png.tmp.png"
     fig.savefig(tmp, dpi=120)
-    plt.close(fig)
     tmp.replace(folder / "drag_vs_velocity.png")
 
 

@@ -136,7 +136,7 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_p
             for key in za.files:
                 np.testing.assert_array_equal(za[key], zb[key], err_msg=f"{name}: {key}")
     with np.load(whole / "fields.npz") as z:
-        assert int(z["frames"]) == 4  # frames at 1000 ... 4000 (run.transient = 0)
+        assert int(z["frames"]) == 2  # frames at 2000 and 4000 (run.transient = 0)
     from jaxgran.trajectory import read_frames
 
     frames_a, frames_b = read_frames(whole / "trajectory.dump"), read_frames(
