@@ -55,9 +55,11 @@ def grain_forces(position, velocity, spin, spring, lists: ContactLists, system: 
     i, j = lists.pair_i, lists.pair_j
     f = jnp.stack([pairs.force_x, pairs.force_y], axis=-1)
     # Newton's third law: +f on i, -f on j. Rows >= n_mobile (walls, padding) are dropped.
-    force = (jnp.zeros((n_mobile, 2), f.dtype).at[i].add(f, mode="drop")
+    # `pair_i` is sorted (neighbors._finish): a sorted scatter-add is 2x faster on the CPU
+    force = (jnp.zeros((n_mobile, 2), f.dtype).at[i].add(f, mode="drop", indices_are_sorted=True)
              .at[j].add(-f, mode="drop"))
-    torque = (jnp.zeros((n_mobile,), f.dtype).at[i].add(pairs.torque_i, mode="drop")
+    torque = (jnp.zeros((n_mobile,), f.dtype)
+              .at[i].add(pairs.torque_i, mode="drop", indices_are_sorted=True)
               .at[j].add(pairs.torque_j, mode="drop"))
     spring = jnp.stack([pairs.spring_x, pairs.spring_y], axis=0)
     return force, torque, spring

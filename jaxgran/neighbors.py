@@ -227,14 +227,18 @@ def _within_pair_cutoff(nbrs, position, system: System, skin):
     dx, dy = minimum_image(pi[:, 0] - pj[:, 0], pi[:, 1] - pj[:, 1], system)
     reach = (jnp.take(system.radius, i, mode="clip") + jnp.take(system.radius, j, mode="clip")
              + skin)
-    return (i < n) & (j < n) & (dx * dx + dy * dy < reach * reach)
+    # j < i always holds for jax-md's pairs but for its last slot, which may hold leftovers of
+    # pruned entries; dropping those keeps the list a set of distinct pairs sorted by i
+    return (i < n) & (j < i) & (dx * dx + dy * dy < reach * reach)
 
 
 def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
             pair_capacity) -> ContactLists:
     position = state.particles.position
-    # jax-md's OrderedSparse idx is (receiver, sender) with receiver < sender; keep the pairs
-    # within their own cutoff, in order, in a list of `pair_capacity` slots
+    # jax-md's OrderedSparse idx is (receiver, sender) with receiver < sender, in the order of
+    # the senders (its rows); keep the pairs within their own cutoff, in that order, in a list
+    # of `pair_capacity` slots: `pair_i` is sorted, padding (n) last (`forces.grain_forces`
+    # tells the scatter so)
     keep = _within_pair_cutoff(nbrs, position, system, skin)
     (slot,) = jnp.nonzero(keep, size=pair_capacity, fill_value=keep.shape[0])
     n = int(system.n_particles)

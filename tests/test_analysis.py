@@ -228,48 +228,53 @@ def test_fields_of_a_real_state_integrate_to_the_virial(sampled):
     assert phi == pytest.approx(np.pi * np.sum(grains**2), rel=1e-12)
 
 
-def test_jitted_analyses_equal_eager(sampled):
-    """One fused jit of the contact law, the stress and the binning gives what the pieces
-    give one by one (a broadcast outer product once miscompiled here; see stress._outer)."""
+def test_fused_analyses_equal_their_pieces(sampled):
+    """One fused jit of the contact law, the stress and the binning gives what the pieces give
+    jitted one by one (a broadcast outer product once miscompiled fused; see stress._outer),
+    and the fields of the particles and pairs selected near the grid equal those of all of
+    them."""
     state, system, lists, params, dt = sampled
     spec = analysis.AnalysisSpec(angle_bin=30.0, profile_bin=0.01, profile_bins=8)
     fused = jax.jit(analysis.sample_analyses, static_argnames=("analysis",))(
         state, system, lists, params, dt, analysis=spec)
-    with jax.disable_jit():
-        eager = analysis.sample_analyses(state, system, lists, params, dt, spec)
-    for key in fused:
-        np.testing.assert_allclose(np.asarray(fused[key]), np.asarray(eager[key]), rtol=1e-11,
-                                   atol=1e-11 * float(np.abs(np.asarray(eager[key])).max() + 1),
-                                   err_msg=key)
+    c = jax.jit(contacts.sampled_contacts)(state, system, lists, params, dt)
+    tensors = jax.jit(stress.stress_from_virial)(
+        jax.jit(stress.virial_from_contacts)(c, system), system)
+    assert float(fused["intruder_stress"]) == pytest.approx(
+        float(stress.pressure_like(tensors["intruder"])), rel=1e-12)
+    sigma = np.asarray(stress.pressure_like(tensors["grain"]))
+    relative = np.asarray(state.particles.position - state.intruder.position)
+    grain = np.arange(system.n_particles) < system.n_mobile
+    profile = jax.jit(stress_profile.strip_profile, static_argnames=("bin_width", "n_bins"))(
+        relative, sigma, grain, jnp.asarray([1.0, 0.0]), system.intruder_radius,
+        system.intruder_radius, bin_width=0.01, n_bins=8)
+    np.testing.assert_allclose(np.asarray(fused["profile_sum"]), np.asarray(profile["sum"]),
+                               rtol=1e-12, atol=1e-12 * np.abs(sigma).max())
+    np.testing.assert_array_equal(np.asarray(fused["profile_count"]),
+                                  np.asarray(profile["count"]))
+    assert np.asarray(profile["count"]).sum() > 0
+
     fields = analysis.FieldSpec(radius=0.05, spacing=0.005, width=0.01, cutoff=3.0)
-    jitted = analysis.frame_fields(state, system, lists, params, dt, fields)
-    # the reference: every particle and pair, no selection near the grid, no jit
-    with jax.disable_jit():
-        c = contacts.sampled_contacts(state, system, lists, params, dt)
-        grid = coarse_graining.grid(fields.radius, fields.spacing)
-        origin = state.intruder.position
-        p = state.particles
-        grain = np.arange(system.n_particles) < system.n_mobile
-        density = coarse_graining.density_fields(grid, origin, p.position, system.radius,
-                                                  p.velocity, fields.width, fields.cutoff,
-                                                  system.lx, mask=grain)
-        r_max = float(np.max(np.asarray(system.radius)))
-        plain_stress = (
-            coarse_graining.stress_field(grid, origin, p.position[c.pair_i.clip(0, len(grain) - 1)],
-                                         c.branch, c.force, fields.width, fields.cutoff,
-                                         system.lx, mask=c.touching,
-                                         max_branch=2 * r_max)["stress"]
-            + coarse_graining.stress_field(
-                grid, origin, p.position[c.intruder_neighbors.clip(0, len(grain) - 1)],
-                c.intruder_branch, c.intruder_force, fields.width, fields.cutoff, system.lx,
-                mask=c.intruder_touching,
-                max_branch=r_max + float(system.intruder_radius))["stress"])
-    plain = dict(area_fraction=density["area_fraction"], momentum=density["momentum"],
-                 stress=plain_stress)
-    selected = int(np.sum(np.asarray(c.touching)))
-    assert selected > 0
-    for key in jitted:
-        scale = float(np.abs(np.asarray(plain[key])).max())
+    selected = analysis.frame_fields(state, system, lists, params, dt, fields)
+    grid = coarse_graining.grid(fields.radius, fields.spacing)
+    origin = state.intruder.position
+    p = state.particles
+    r_max = float(np.max(np.asarray(system.radius)))
+    last = system.n_particles - 1
+    density = coarse_graining.density_fields_jit(grid, origin, p.position, system.radius,
+                                                 p.velocity, fields.width, fields.cutoff,
+                                                 system.lx, mask=grain)
+    every_pair = coarse_graining.stress_field_jit(
+        grid, origin, p.position[c.pair_i.clip(0, last)], c.branch, c.force, fields.width,
+        fields.cutoff, system.lx, mask=c.touching, max_branch=2 * r_max)["stress"]
+    intruder_pairs = coarse_graining.stress_field_jit(
+        grid, origin, p.position[c.intruder_neighbors.clip(0, last)], c.intruder_branch,
+        c.intruder_force, fields.width, fields.cutoff, system.lx, mask=c.intruder_touching,
+        max_branch=r_max + float(system.intruder_radius))["stress"]
+    everything = dict(area_fraction=density["area_fraction"], momentum=density["momentum"],
+                      stress=every_pair + intruder_pairs)
+    for key, value in everything.items():
+        scale = float(np.abs(np.asarray(value)).max())
         assert scale > 0
-        np.testing.assert_allclose(jitted[key], np.asarray(plain[key]), rtol=0,
+        np.testing.assert_allclose(selected[key], np.asarray(value), rtol=0,
                                    atol=1e-11 * scale, err_msg=key)

@@ -113,6 +113,13 @@ def test_springs_follow_their_pairs_across_a_rebuild(pushing):
     moved = nl.carry_springs(lists, bigger, state.springs)
     assert bigger.capacity != lists.capacity
     assert springs_by_pair(bigger, moved) == before
+    # the lists are distinct pairs j < i, sorted by i (the force scatter relies on it),
+    # after an allocation and after a rebuild
+    for built in (lists, bigger, nl.rebuild(bigger, state, system, 0.002)):
+        i, j = np.asarray(built.pair_i), np.asarray(built.pair_j)
+        real = i < system.n_particles
+        assert np.all(np.diff(i) >= 0) and np.all(j[real] < i[real])
+        assert len(set(zip(i[real], j[real]))) == real.sum()
 
 
 def test_rebuild_every_step_matches_rare_rebuilds(pushing):

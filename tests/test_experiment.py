@@ -23,7 +23,8 @@ def small_config(packing_file, *more):
 
 
 def test_output_folder_has_the_contract_files(packing_file, tmp_path):
-    config = small_config(packing_file, "run.steps=1000", "output.dump_every=500")
+    config = small_config(packing_file, "run.steps=1000", "output.dump_every=500",
+                          "analysis.fields_every=500")
     summary = experiment.run(config, tmp_path, quiet=True)
     for name in ("config.toml", "summary.json", "timeseries.csv", "drag.png",
                  "trajectory.dump") + experiment.ANALYSIS_FILES + experiment.FIGURES:
