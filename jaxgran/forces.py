@@ -10,6 +10,7 @@ scatter-add (see benchmarks/RESULTS.md).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .contact import ContactParams, PairResult, hertz_history
@@ -54,12 +55,15 @@ def grain_forces(position, velocity, spin, spring, lists: ContactLists, system: 
     n_mobile = system.n_mobile
     i, j = lists.pair_i, lists.pair_j
     f = jnp.stack([pairs.force_x, pairs.force_y], axis=-1)
+    # materialize the pair results once: without the barrier XLA fuses the whole kernel into
+    # each scatter's operand and computes the forces twice
+    f, torque_i, torque_j = jax.lax.optimization_barrier((f, pairs.torque_i, pairs.torque_j))
     # Newton's third law: +f on i, -f on j. Rows >= n_mobile (walls, padding) are dropped.
     # `pair_i` is sorted (neighbors._finish): a sorted scatter-add is 2x faster on the CPU
     force = (jnp.zeros((n_mobile, 2), f.dtype).at[i].add(f, mode="drop", indices_are_sorted=True)
-             .at[j].add(-f, mode="drop"))
+             .at[j].subtract(f, mode="drop"))
     torque = (jnp.zeros((n_mobile,), f.dtype)
-              .at[i].add(pairs.torque_i, mode="drop", indices_are_sorted=True)
-              .at[j].add(pairs.torque_j, mode="drop"))
+              .at[i].add(torque_i, mode="drop", indices_are_sorted=True)
+              .at[j].add(torque_j, mode="drop"))
     spring = jnp.stack([pairs.spring_x, pairs.spring_y], axis=0)
     return force, torque, spring
