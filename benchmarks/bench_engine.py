@@ -266,7 +266,10 @@ def main(argv=None):
     steps = a.steps or 2000
     if steps % SAMPLE_EVERY:
         ap.error(f"--steps must be a multiple of {SAMPLE_EVERY}")
-    warmup = a.warmup_steps or (steps if steps <= 200 else 200 + steps % 200)
+    # the warm-up must compile everything the timed call runs: the chunk and a rebuild between
+    # chunks (200 steps each); a 200-step warm-up left the rebuild's compilation inside the
+    # timed call (2k dense: 2.4e6 instead of 8e6 particle-steps/s)
+    warmup = a.warmup_steps or (steps if steps <= 200 else 600 + steps % 200)
 
     if a.worker is not None:
         h = a.worker if a.worker.endswith(".data") else float(a.worker)

@@ -342,7 +342,8 @@ def scan_figures(folder: str | Path) -> list[Path]:
         fig, ax = subplots(figsize=(6, 4.2))
         for row, reduced in members:
             draw_pdf(ax, reduced, label=name(row))
-        ax.legend(fontsize=6)
+        if ax.get_legend_handles_labels()[0]:  # no line when no member was ever loaded
+            ax.legend(fontsize=6)
         written.append(_save(fig, folder / "scan_stress_pdf.png"))
         fig, axes = subplots(1, 2, figsize=(11, 4))
         for row, reduced in members:

@@ -119,7 +119,7 @@ def test_springs_follow_their_pairs_across_a_rebuild(pushing):
         i, j = np.asarray(built.pair_i), np.asarray(built.pair_j)
         real = i < system.n_particles
         assert np.all(np.diff(i) >= 0) and np.all(j[real] < i[real])
-        assert len(set(zip(i[real], j[real]))) == real.sum()
+        assert len(set(zip(i[real], j[real], strict=True))) == real.sum()
 
 
 def test_rebuild_every_step_matches_rare_rebuilds(pushing):
