@@ -494,6 +494,12 @@ def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
     os.replace(tmp, folder / "drag.png")
 
 
+def _until(samples: dict, done: int) -> dict:
+    """The samples at steps up to `done`."""
+    keep = np.asarray(samples["step"]) <= done
+    return {k: np.asarray(v)[keep] for k, v in samples.items()}
+
+
 def _concat(a: dict, b: dict) -> dict:
     if not a:
         return {k: np.asarray(v) for k, v in b.items()}
@@ -569,12 +575,17 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
         state, lists, info = load_checkpoint(folder, state, system)
         done, wall, skin = info["steps_done"], info["wall_time_s"], info["skin"]
         source = info["source"]
-        samples = read_timeseries(folder / "timeseries.csv")
-        if (folder / "samples.npz").exists():
-            analyses = load_samples(folder / "samples.npz")
-            samples.update({k: v for k, v in analyses.items() if k != "step"})
-        samples = {k: v[samples["step"] <= done] for k, v in samples.items()}
+        samples = _until(read_timeseries(folder / "timeseries.csv"), done)
         write_timeseries(folder / "timeseries.csv", samples)  # drop rows past the checkpoint
+        if (folder / "samples.npz").exists():
+            # written at each checkpoint, so it holds at least the checkpoint's samples (more
+            # if the kill came between it and the checkpoint); timeseries.csv grows at every
+            # segment, so each file is cut back by its own steps
+            analyses = _until(load_samples(folder / "samples.npz"), done)
+            if not np.array_equal(analyses["step"], samples["step"]):
+                raise RunError(f"{folder}/samples.npz does not hold the samples of the "
+                               f"checkpoint at step {done}")
+            samples.update({k: v for k, v in analyses.items() if k != "step"})
         if fields_spec is not None and "frames" in info["extra"]:
             fields = analysis_mod.FieldAverage.from_arrays(fields_spec, info["extra"])
         say(f"resuming at step {done} of {steps}")

@@ -157,3 +157,39 @@ def test_a_packing_file_with_other_geometry_is_noted(packing_file):
     note = experiment._file_geometry(atoms, other)
     assert "system.h = 0.08 (config: 0.1)" in note
     assert "intruder.diameter = 0.03 (config: 0.04)" in note
+
+
+def test_resume_cuts_each_file_back_to_the_checkpoint(packing_file, tmp_path, monkeypatch):
+    """A kill can come after `timeseries.csv` grew past the last checkpoint while
+    `samples.npz` is still the checkpoint's (a segment appends its rows, then a field frame is
+    computed, then both are written; found by CI's kill test), or after both grew. The
+    deterministic version: keep the first checkpoint of a finished run and its `samples.npz`,
+    put them back beside the finished run's longer `timeseries.csv`, and resume: the result
+    equals the uninterrupted run's."""
+    import shutil
+
+    config = small_config(packing_file, "run.steps=3000", "run.checkpoint_every=1000",
+                          "analysis.fields_every=1000")
+    kept, kept_samples = tmp_path / "first_checkpoint.npz", tmp_path / "first_samples.npz"
+    original = experiment.save_checkpoint
+
+    def keep_first(folder, *args, **kwargs):
+        original(folder, *args, **kwargs)
+        if not kept.exists():
+            shutil.copy(folder / "checkpoint.npz", kept)
+            shutil.copy(folder / "samples.npz", kept_samples)
+
+    monkeypatch.setattr(experiment, "save_checkpoint", keep_first)
+    folder = tmp_path / "run"
+    whole = experiment.run(config, folder, quiet=True)
+    reference = {name: (folder / name).read_bytes() for name in
+                 ("timeseries.csv", "analysis.json")}
+    with np.load(kept_samples) as z:
+        assert len(z["step"]) == 10  # the checkpoint's, against 30 rows in timeseries.csv
+    shutil.copy(kept, folder / "checkpoint.npz")
+    shutil.copy(kept_samples, folder / "samples.npz")
+    (folder / "summary.json").unlink()
+    resumed = experiment.resume(folder, quiet=True)
+    assert resumed["drag_mean"] == whole["drag_mean"]
+    for name, content in reference.items():
+        assert (folder / name).read_bytes() == content, name
