@@ -289,14 +289,14 @@ class FieldAverage:
                     offsets_x=np.asarray(grid.offsets_x), offsets_y=np.asarray(grid.offsets_y),
                     frames=np.asarray(self.frames))
 
-    def save(self, path) -> None:
-        """`fields.npz`: the averages, the grid and the raw sums (for a resumed run)."""
+    def contents(self) -> dict:
+        """What `fields.npz` holds: the averages and the grid (`result`), the raw sums and
+        the spec (`spec_<key>`); empty before any frame."""
         out = self.result()
         if not out:
-            return
-        raw = {f"sum_{k}": v for k, v in self.sums.items()}
-        np.savez(path, **out, **raw, **{f"spec_{k}": v
-                                        for k, v in dataclasses.asdict(self.fields).items()})
+            return {}
+        return dict(out, **self.arrays(),
+                    **{f"spec_{k}": v for k, v in dataclasses.asdict(self.fields).items()})
 
     def arrays(self) -> dict:
         """The running sums as flat arrays (`sum_<field>`, `frames`), for a checkpoint."""

@@ -350,13 +350,18 @@ def analyze(config: dict, samples: dict) -> dict:
                                        config["analysis"]["pdf_bins"])
 
 
-def save_samples(path: Path, samples: dict) -> None:
-    """`samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`), written atomically."""
-    arrays = {k: np.asarray(samples[k]) for k in analysis_mod.SAMPLE_KEYS if k in samples}
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".samples.", suffix=".npz")
+def _atomic_savez(path: Path, arrays: dict) -> None:
+    """`np.savez` to a temporary name beside `path`, then renamed: whole or absent."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
     with os.fdopen(fd, "wb") as fh:
         np.savez(fh, **arrays)
     os.replace(tmp, path)
+
+
+def save_samples(path: Path, samples: dict) -> None:
+    """`samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`), written atomically."""
+    _atomic_savez(path, {k: np.asarray(samples[k]) for k in analysis_mod.SAMPLE_KEYS
+                         if k in samples})
 
 
 def load_samples(path: Path) -> dict:
@@ -374,9 +379,7 @@ def write_analyses(folder: Path, config: dict, samples: dict, fields=None) -> di
     reduced = analyze(config, samples)
     _atomic_write(folder / "analysis.json", _json(reduced))
     if fields is not None and fields.frames:
-        tmp = folder / ".fields.tmp.npz"
-        fields.save(tmp)
-        os.replace(tmp, folder / "fields.npz")
+        _atomic_savez(folder / "fields.npz", fields.contents())
     return analysis_mod.summary_keys(reduced)
 
 
@@ -391,9 +394,7 @@ def final_atoms(atoms, state: State, system: System, layout):
 
 def save_network(path: Path, network: dict) -> None:
     """`snapshot.npz`: `analysis.force_network` of a state (for the force-chain picture)."""
-    tmp = path.parent / ".snapshot.tmp.npz"
-    np.savez(tmp, **network)
-    os.replace(tmp, path)
+    _atomic_savez(path, network)
 
 
 def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_s: float,
