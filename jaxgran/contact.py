@@ -24,6 +24,12 @@ Parity details kept on purpose: the cap compares against `mu |F_n|` with the dam
 the spring is projected (its length is not restored); there is no `limit_damping`, so `F_n` may be
 slightly attractive while a pair separates; with `mu = 0` the tangential force vanishes
 identically (damping included).
+
+Rounding differs from LAMMPS's C++ in a few places, each by about an ulp, because the CPU pays
+for every division and square root with a separate pass over the pairs: `1/rsq` is `rinv^2`,
+the cap compares `|F_t|^2 > (mu |F_n|)^2` and takes `mu |F_n| / |F_t|` as one reciprocal square
+root, and `|s| != 0` is `|s|^2 != 0` (the same test). The parity tests against LAMMPS bound the
+effect.
 """
 
 from __future__ import annotations
@@ -65,6 +71,7 @@ class PairResult:
     force_y: jax.Array  # [...] force on i (y)
     torque_i: jax.Array  # [...] z torque on i
     torque_j: jax.Array  # [...] z torque on j
+    torque_per_radius: jax.Array  # [...] torque_i / r_i = torque_j / r_j
     spring_x: jax.Array  # [...] updated tangential spring (x)
     spring_y: jax.Array  # [...] updated tangential spring (y)
     touching: jax.Array  # [...] bool
@@ -74,6 +81,7 @@ class PairResult:
 def hertz_history(
     del_x, del_y, vr_x, vr_y, spin_i, spin_j, radius_i, radius_j, m_eff,
     spring_x, spring_y, candidate, params: ContactParams, dt, update_spring: bool = True,
+    reduced_radius=None,
 ) -> PairResult:
     """Hertz contact with tangential history for a batch of pairs.
 
@@ -86,6 +94,8 @@ def hertz_history(
     - `params`: `ContactParams`; `dt`: time step.
     - `update_spring`: False reproduces LAMMPS's force evaluation during `setup` (step 0), where
       the history is read but not advanced.
+    - `reduced_radius`: `r_i r_j / (r_i + r_j)` if already known (a pair constant of the
+      neighbor lists); computed here otherwise.
 
     **Returns:** a `PairResult`.
     """
@@ -97,7 +107,8 @@ def hertz_history(
     rsq = jnp.where(touching, rsq, 1.0)
     r = jnp.sqrt(rsq)
     rinv = 1.0 / r
-    rsqinv = 1.0 / rsq
+    # LAMMPS divides once more (1/rsq); rinv^2 differs by an ulp and saves a pass on the CPU
+    rsqinv = rinv * rinv
     overlap = jnp.where(touching, radsum - r, 0.0)
 
     # Relative velocity split into normal and tangential parts; spins enter with full radii.
@@ -111,8 +122,10 @@ def hertz_history(
     # Normal force: F_n = polyhertz (k_n xi - m_eff gamma_n v_n), along del (ccel * del).
     # sqrt of a safe argument where not touching: d sqrt(x)/dx is infinite at 0, and
     # 0 * inf in the backward pass would be NaN
+    if reduced_radius is None:
+        reduced_radius = radius_i * radius_j / radsum
     polyhertz = jnp.where(touching, jnp.sqrt(jnp.where(
-        touching, overlap * (radius_i * radius_j) / radsum, 1.0)), 0.0)
+        touching, overlap * reduced_radius, 1.0)), 0.0)
     damp = m_eff * params.gamma_n * vnnr * rsqinv
     ccel = polyhertz * (params.kn * overlap * rinv - damp)
 
@@ -120,7 +133,8 @@ def hertz_history(
     if update_spring:
         spring_x = spring_x + vtr_x * dt
         spring_y = spring_y + vtr_y * dt
-    shrmag = jnp.sqrt(spring_x * spring_x + spring_y * spring_y)
+    # LAMMPS tests shrmag = |s| != 0; |s|^2 != 0 is the same test without a square root
+    has_spring = spring_x * spring_x + spring_y * spring_y != 0.0
     if update_spring:
         rsht = (spring_x * del_x + spring_y * del_y) * rsqinv
         spring_x = spring_x - rsht * del_x
@@ -130,14 +144,16 @@ def hertz_history(
     damp_t = m_eff * params.gamma_t
     fs_x = -polyhertz * (params.kt * spring_x + damp_t * vtr_x)
     fs_y = -polyhertz * (params.kt * spring_y + damp_t * vtr_y)
-    fs = _norm(fs_x, fs_y)
+    fs_sq = fs_x * fs_x + fs_y * fs_y
     fn = params.mu * jnp.abs(ccel * r)
-    sliding = fs > fn
-    ratio = fn / jnp.where(sliding, fs, 1.0)
+    # |F_t| > fn compared squared, and fn/|F_t| as fn rsqrt(|F_t|^2): one rounding from
+    # LAMMPS's sqrt and divide, two passes fewer on the CPU
+    sliding = fs_sq > fn * fn
+    ratio = fn * jax.lax.rsqrt(jnp.where(sliding, fs_sq, 1.0))
     # LAMMPS: s = (fn/fs)(s + m_eff gamma_t vtr / k_t) - m_eff gamma_t vtr / k_t
-    slip_x = damp_t * vtr_x / params.kt
-    slip_y = damp_t * vtr_y / params.kt
-    has_spring = shrmag != 0.0
+    slip = m_eff * (params.gamma_t / params.kt)
+    slip_x = slip * vtr_x
+    slip_y = slip * vtr_y
     rescale = sliding & has_spring
     spring_x = jnp.where(rescale, ratio * (spring_x + slip_x) - slip_x, spring_x)
     spring_y = jnp.where(rescale, ratio * (spring_y + slip_y) - slip_y, spring_y)
@@ -148,24 +164,19 @@ def hertz_history(
     zero = jnp.zeros_like(ccel)
     force_x = jnp.where(touching, del_x * ccel + fs_x, zero)
     force_y = jnp.where(touching, del_y * ccel + fs_y, zero)
-    tor = rinv * (del_x * fs_y - del_y * fs_x)
+    # torque_i = -r_i (del x F_t)_z / r = r_i * torque_per_radius (and r_j for j)
+    torque_per_radius = jnp.where(touching, rinv * (del_y * fs_x - del_x * fs_y), zero)
     return PairResult(
         force_x=force_x,
         force_y=force_y,
-        torque_i=jnp.where(touching, -radius_i * tor, zero),
-        torque_j=jnp.where(touching, -radius_j * tor, zero),
+        torque_i=radius_i * torque_per_radius,
+        torque_j=radius_j * torque_per_radius,
+        torque_per_radius=torque_per_radius,
         spring_x=jnp.where(touching, spring_x, zero),
         spring_y=jnp.where(touching, spring_y, zero),
         touching=touching,
         normal_force=jnp.where(touching, ccel * r, zero),
     )
-
-
-def _norm(x, y):
-    """`sqrt(x^2 + y^2)` with a finite gradient (zero) at the origin."""
-    square = x * x + y * y
-    positive = square > 0.0
-    return jnp.where(positive, jnp.sqrt(jnp.where(positive, square, 1.0)), 0.0)
 
 
 def hertz_energy(overlap, reduced_radius, kn):

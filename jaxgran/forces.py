@@ -10,12 +10,23 @@ scatter-add (see benchmarks/RESULTS.md).
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 
 from .contact import ContactParams, PairResult, hertz_history
 from .neighbors import ContactLists, minimum_image
 from .state import System
+
+
+def materialize(arrays, one):
+    """The `arrays` unchanged (`x / 1` is exact), each computed once into its own buffer.
+
+    XLA's CPU compiler fuses cheap elementwise producers into every consumer, so the gathers
+    and differences feeding the contact law were recomputed inside each of the ~20 loops it
+    split the law into; it never duplicates a division. `one` must be a traced 1.0 (`dt / dt`),
+    or the division would be folded away. Measured: dense N = 8 132 step 1.2x faster
+    (benchmarks/RESULTS.md).
+    """
+    return tuple(a / one for a in arrays)
 
 
 def grain_pairs(position, velocity, spin, spring, lists: ContactLists, system: System,
@@ -35,12 +46,14 @@ def grain_pairs(position, velocity, spin, spring, lists: ContactLists, system: S
         return jnp.take(a, i, mode="clip") - jnp.take(a, j, mode="clip")
 
     del_x, del_y = minimum_image(diff(position[:, 0]), diff(position[:, 1]), system)
+    del_x, del_y, vr_x, vr_y, spin_i, spin_j = materialize(
+        (del_x, del_y, diff(velocity[:, 0]), diff(velocity[:, 1]),
+         jnp.take(spin, i, mode="clip"), jnp.take(spin, j, mode="clip")), dt / dt)
     return hertz_history(
-        del_x, del_y, diff(velocity[:, 0]), diff(velocity[:, 1]),
-        jnp.take(spin, i, mode="clip"), jnp.take(spin, j, mode="clip"),
+        del_x, del_y, vr_x, vr_y, spin_i, spin_j,
         lists.radius_i, lists.radius_j, lists.m_eff,
         spring[0], spring[1],
-        lists.candidate, params, dt, update_spring,
+        lists.candidate, params, dt, update_spring, reduced_radius=lists.reduced_radius,
     )
 
 
@@ -55,15 +68,14 @@ def grain_forces(position, velocity, spin, spring, lists: ContactLists, system: 
     n_mobile = system.n_mobile
     i, j = lists.pair_i, lists.pair_j
     f = jnp.stack([pairs.force_x, pairs.force_y], axis=-1)
-    # materialize the pair results once: without the barrier XLA fuses the whole kernel into
-    # each scatter's operand and computes the forces twice
-    f, torque_i, torque_j = jax.lax.optimization_barrier((f, pairs.torque_i, pairs.torque_j))
     # Newton's third law: +f on i, -f on j. Rows >= n_mobile (walls, padding) are dropped.
     # `pair_i` is sorted (neighbors._finish): a sorted scatter-add is 2x faster on the CPU
     force = (jnp.zeros((n_mobile, 2), f.dtype).at[i].add(f, mode="drop", indices_are_sorted=True)
              .at[j].subtract(f, mode="drop"))
-    torque = (jnp.zeros((n_mobile,), f.dtype)
-              .at[i].add(torque_i, mode="drop", indices_are_sorted=True)
-              .at[j].add(torque_j, mode="drop"))
+    # torque_i = r_i t and torque_j = r_j t with one t per pair: t is summed on both sides and
+    # multiplied by each particle's radius once (one kernel output instead of two)
+    t = pairs.torque_per_radius
+    torque = (jnp.zeros((n_mobile,), f.dtype).at[i].add(t, mode="drop", indices_are_sorted=True)
+              .at[j].add(t, mode="drop")) * system.radius[:n_mobile]
     spring = jnp.stack([pairs.spring_x, pairs.spring_y], axis=0)
     return force, torque, spring

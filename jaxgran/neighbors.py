@@ -48,6 +48,7 @@ class ContactLists:
     radius_i: jax.Array  # [K]
     radius_j: jax.Array  # [K]
     m_eff: jax.Array  # [K]
+    reduced_radius: jax.Array  # [K] r_i r_j / (r_i + r_j)
     intruder_neighbors: jax.Array  # [C] int32 grain index, n_mobile where empty
     intruder_candidate: jax.Array  # [C] bool
     intruder_m_eff: jax.Array  # [C]
@@ -159,11 +160,14 @@ def _pair_constants(pair_i, pair_j, intruder_neighbors, system: System):
     # m_eff = m_i m_j / (m_i + m_j) with body masses; against a frozen wall disk, the other
     # grain's mass (i > j, so only i can be the wall)
     m_eff = jnp.where(pair_i >= n_mobile, m_j, m_i * m_j / (m_i + m_j))
+    # the Hertz factor's r_i r_j / (r_i + r_j), a division per pair saved from every step
+    reduced_radius = radius_i * radius_j / (radius_i + radius_j)
     intruder_candidate = intruder_neighbors < n_mobile
     m_g = jnp.take(system.contact_mass, intruder_neighbors, mode="clip")
     m_intr = system.intruder_mass
     intruder_m_eff = m_g * m_intr / (m_g + m_intr)
-    return candidate, radius_i, radius_j, m_eff, intruder_candidate, intruder_m_eff
+    return (candidate, radius_i, radius_j, m_eff, reduced_radius, intruder_candidate,
+            intruder_m_eff)
 
 
 def allocate(state: State, system: System, skin: float, intruder_capacity: int | None = None,
@@ -251,9 +255,8 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
     intruder_neighbors, intruder_overflow = _intruder_candidates(
         position, state.intruder.position, system, skin, intruder_capacity
     )
-    candidate, radius_i, radius_j, m_eff, intruder_candidate, intruder_m_eff = _pair_constants(
-        pair_i, pair_j, intruder_neighbors, system
-    )
+    (candidate, radius_i, radius_j, m_eff, reduced_radius, intruder_candidate,
+     intruder_m_eff) = _pair_constants(pair_i, pair_j, intruder_neighbors, system)
     return ContactLists(
         pair_i=pair_i,
         pair_j=pair_j,
@@ -261,6 +264,7 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
         radius_i=radius_i,
         radius_j=radius_j,
         m_eff=m_eff,
+        reduced_radius=reduced_radius,
         intruder_neighbors=intruder_neighbors,
         intruder_candidate=intruder_candidate,
         intruder_m_eff=intruder_m_eff,
