@@ -1,0 +1,212 @@
+"""The roofline of one jaxgran step: bytes and flops per particle-step against what this machine
+can move and compute, and how far the measured step is from either limit.
+
+    python benchmarks/roofline.py [PACKING.data ...] [--steps 200] [--repeats 7]
+
+Default packings: the dense ones of bench_engine.py (`benchmarks/data/dense_*_phi0.8.data`):
+N = 2 000 and 8 000, grown if missing, and 32 000 if `bench_engine.py --dense` has grown it
+(minutes). For each packing, after a warm-up:
+
+- **XLA's count**: `cost_analysis()` of one compiled `integrate.step` (fixed lists): the
+  flops and the bytes each fused loop reads and writes, summed. Every loop reads its operands
+  from memory, so this counts the recomputation and the intermediate buffers XLA chose.
+- **The minimum**: what the step must move at least, by the data layout (each particle's
+  position, velocity, spin, force and torque read and written once, each pair's indices,
+  constants and spring read once and the spring written once, the gathers of both partners),
+  and the flops of the step's jaxpr with every elementwise operation counted once (no
+  recomputation).
+- **The machine**: memory bandwidth of a large copy and of a triad `a + s b` (both 2 cores,
+  arrays far larger than the caches), the same on a 2 MiB working set (L2), and the flop rate
+  of a long fused chain of multiply-adds in float64.
+- **The step**: a 200-step chunk timed (median of `--repeats`), particle-steps/s, the bytes
+  and flops rates it implies, and the fraction of each limit.
+
+Writes `benchmarks/results/roofline_<date>.json` and prints a markdown table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for p in (ROOT, HERE):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+#: elementwise primitives: each counts one flop per output element (a square root or a
+#: division counts one, as do compares and selects)
+ELEMENTWISE = {"add", "sub", "mul", "div", "neg", "abs", "sqrt", "rsqrt", "max", "min",
+               "select_n", "lt", "gt", "le", "ge", "eq", "ne", "and", "or", "not", "round",
+               "sign", "integer_pow", "square", "floor", "exp", "log", "pow", "rem"}
+#: bytes a pair slot must move: pair_i, pair_j (4 + 4), candidate (1), radius_i, radius_j,
+#: m_eff, reduced_radius (4 x 8), spring read and written (2 x 16), and the gathers of
+#: position, velocity and spin of both particles (2 x 5 x 8, from cache when sorted)
+PAIR_BYTES = 4 + 4 + 1 + 32 + 32 + 80
+#: bytes a particle must move: position, velocity, force (2 x 8 each), spin, torque (8 each),
+#: read and written, plus the force scatter's read-modify-write (24 + 24)
+PARTICLE_BYTES = 2 * 64 + 48
+
+
+def jaxpr_flops(jaxpr) -> int:
+    """Elementwise operations of a jaxpr, one per output element, each counted once: the
+    step's flops without any recomputation (sub-jaxprs of jit and custom rules included)."""
+    total = 0
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name in ELEMENTWISE:
+            total += sum(int(np.prod(v.aval.shape)) for v in eqn.outvars)
+        for param in eqn.params.values():
+            inner = getattr(param, "jaxpr", None)
+            if inner is not None:
+                total += jaxpr_flops(getattr(inner, "jaxpr", inner))
+    return total
+
+
+def median_time(fn, *args, repeats=7):
+    jax.block_until_ready(fn(*args))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def machine_limits(repeats=5):
+    """Bandwidth (bytes/s) of a big copy and triad, of an L2-sized triad, and the fused
+    multiply-add rate (flops/s), all through XLA on every core it uses."""
+    big = 32 * 2**20  # 256 MiB per float64 array
+    a = jnp.ones(big)
+    b = jnp.full(big, 2.0)
+    copy = jax.jit(lambda x: x + 0.0)
+    triad = jax.jit(lambda x, y: x + 1.5 * y)
+    t_copy = median_time(copy, a, repeats=repeats)
+    t_triad = median_time(triad, a, b, repeats=repeats)
+    small = 2**17  # 1 MiB per array: three arrays in L2
+    sa, sb = jnp.ones(small), jnp.full(small, 2.0)
+
+    @jax.jit
+    def triad_loop(x, y):
+        return jax.lax.fori_loop(0, 200, lambda k, z: z + 1.5 * y, x)
+
+    t_small = median_time(triad_loop, sa, sb, repeats=repeats) / 200
+
+    @jax.jit
+    def fma_chain(x):
+        def body(k, z):
+            for _ in range(16):
+                z = z * 0.999 + 0.001
+            return z
+        return jax.lax.fori_loop(0, 50, body, x)
+
+    t_fma = median_time(fma_chain, sa, repeats=repeats)
+    return dict(
+        copy_bytes_per_s=2 * 8 * big / t_copy,
+        triad_bytes_per_s=3 * 8 * big / t_triad,
+        l2_triad_bytes_per_s=3 * 8 * small / t_small,
+        fma_flops_per_s=2 * 16 * 50 * small / t_fma,
+    )
+
+
+def step_costs(path, steps, repeats):
+    import jaxgran
+    from jaxgran import simulation
+    from jaxgran.integrate import step
+
+    from bench_engine import DT, V
+
+    atoms = jaxgran.read_data(path)
+    system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=V)
+    params = jaxgran.ContactParams(mu=0.5)
+    state, lists, _, _ = jaxgran.simulate(state, system, params, DT, 400, sample_every=100)
+    compiled = jax.jit(step).lower(state, system, lists, params, DT).compile()
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list | tuple) else cost
+    n_samples = steps // 100
+
+    def chunk(s):
+        return simulation._chunk(s, system, lists, params, DT, n_samples, n_samples, 100, None)
+
+    seconds = median_time(chunk, state, repeats=repeats) / steps
+    n, k = system.n_mobile, lists.capacity
+    return dict(
+        packing=os.path.relpath(path, ROOT), n_mobile=n, pair_slots=k,
+        step_s=seconds, pps=n / seconds,
+        xla_flops=float(cost.get("flops", float("nan"))),
+        xla_bytes=float(cost.get("bytes accessed", float("nan"))),
+        min_flops=jaxpr_flops(jax.make_jaxpr(step)(state, system, lists, params, DT).jaxpr),
+        min_bytes=PAIR_BYTES * k + PARTICLE_BYTES * n,
+    )
+
+
+def fmt(x):
+    return f"{x:.3g}"
+
+
+def table(limits, rows):
+    bw, l2, peak = limits["triad_bytes_per_s"], limits["l2_triad_bytes_per_s"], \
+        limits["fma_flops_per_s"]
+    out = ["| N | pair slots | step (us) | pps | XLA bytes / particle-step | minimum bytes | "
+           "XLA flops / particle-step | minimum flops | time at DRAM triad (us) | "
+           "at L2 triad (us) | at FMA rate, minimum flops (us) | measured / L2 bound |",
+           "|" + "---|" * 12]
+    for r in rows:
+        n = r["n_mobile"]
+        t_dram = r["xla_bytes"] / bw
+        t_l2 = r["xla_bytes"] / l2
+        t_flops = r["min_flops"] / peak
+        out.append(
+            f"| {n} | {r['pair_slots']} | {r['step_s'] * 1e6:.0f} | {fmt(r['pps'])} | "
+            f"{r['xla_bytes'] / n:.0f} | {r['min_bytes'] / n:.0f} | {r['xla_flops'] / n:.0f} | "
+            f"{r['min_flops'] / n:.0f} | {t_dram * 1e6:.0f} | {t_l2 * 1e6:.0f} | "
+            f"{t_flops * 1e6:.1f} | {r['step_s'] / t_l2:.1f} |")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("packings", nargs="*")
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args(argv)
+    packings = args.packings
+    if not packings:
+        from bench_engine import load_or_make_dense
+        packings = [load_or_make_dense(n)[0] for n in (2000, 8000)]
+        big = os.path.join(HERE, "data", "dense_32000_phi0.8.data")
+        if os.path.exists(big):
+            packings.append(big)
+    limits = machine_limits()
+    rows = [step_costs(p, args.steps, args.repeats) for p in packings]
+    print("machine: DRAM copy {:.1f} GB/s, DRAM triad {:.1f} GB/s, L2 triad {:.1f} GB/s, "
+          "float64 FMA chain {:.1f} GFLOP/s".format(
+              limits["copy_bytes_per_s"] / 1e9, limits["triad_bytes_per_s"] / 1e9,
+              limits["l2_triad_bytes_per_s"] / 1e9, limits["fma_flops_per_s"] / 1e9))
+    print(table(limits, rows))
+    out = args.out or os.path.join(
+        HERE, "results", f"roofline_{datetime.date.today().isoformat()}.json")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as f:
+        json.dump(dict(date=datetime.datetime.now().isoformat(timespec="seconds"),
+                       command="python benchmarks/roofline.py " + " ".join(argv or sys.argv[1:]),
+                       jax_version=jax.__version__, limits=limits, rows=rows,
+                       table_markdown=table(limits, rows)), f, indent=1)
+    print("wrote", out)
+
+
+if __name__ == "__main__":
+    main()
