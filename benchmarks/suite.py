@@ -1,0 +1,225 @@
+"""The performance table of issue 8 in one command: particle-steps per second and peak memory
+against N and batch size, for the step alone and for a run with the sampled analyses, beside
+LAMMPS (1 and 2 processes) on the same data.
+
+    python benchmarks/suite.py [--sizes 2000 8000 32000 188000] [--batches 1 2 4 8]
+        [--batch-n 2000] [--steps 2000] [--no-lammps] [--lammps-max-n 200000]
+
+For each size, in a fresh worker process (so that the peak RSS is that size's):
+
+- the configuration: the dense packing of bench_engine.py (phi = 0.8, half dumbbells,
+  `benchmarks/data/dense_<N>_phi0.8.data`) where it is cached or quick to grow (N <= 8 000),
+  otherwise `bench_engine.atoms_for`'s lattice (phi ~ 0.73, also half dumbbells; a dense
+  188 000 would take hours to grow on this CPU);
+- **step**: `simulate` with the bare observables (drag, N_c), after a warm-up that compiles
+  the chunk and the rebuild, `--steps` steps (rebuilds included);
+- **run**: the same with `analysis.observer` (contacts re-evaluated at every sample: stress per
+  particle, profile ahead, angular distribution, contact types, overlap guard), sampling
+  every 100 steps as a drag run does; coarse-grained field frames are not included (their
+  cost is `benchmarks/analysis_cost.py`'s);
+- LAMMPS (`bench_engine.run_lammps_size`) on 1 and 2 ranks, same atoms, its loop time.
+
+Then a batch table at `--batch-n`: `simulate_batch` of B members (mu from 0.3 to 0.5) against B
+single runs, each timed after an untimed call of the same shapes.
+
+float64 throughout: float32 has not been shown accurate for this study (not measured). Prints
+both tables as markdown and writes `benchmarks/results/suite_<date>.json`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import subprocess
+import sys
+import time
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+for p in (ROOT, HERE):
+    if p not in sys.path:
+        sys.path.insert(0, p)
+
+import bench_engine as be  # noqa: E402
+
+WARMUP = 600  # compiles the chunk and the rebuild between chunks (bench_engine's finding)
+DENSE_GROW_MAX = 8000
+
+
+def configuration(n_target: int):
+    """`(source, atoms, h, kind)`: a dense packing if cached (or small), else the lattice."""
+    path = os.path.join(HERE, "data", f"dense_{n_target}_phi0.8.data")
+    if os.path.exists(path) or n_target <= DENSE_GROW_MAX:
+        path, atoms, h = be.load_or_make_dense(n_target)
+        return path, atoms, h, "dense (grown)"
+    h = be.choose_height(n_target)
+    return repr(h), be.atoms_for(h), h, "lattice"
+
+
+def worker(source: str, steps: int) -> dict:
+    import jax
+
+    import jaxgran
+    from jaxgran import analysis
+
+    atoms = jaxgran.read_data(source) if source.endswith(".data") else be.atoms_for(float(source))
+    system, state0, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=be.V)
+    params = jaxgran.ContactParams(mu=0.5)
+    t0 = time.perf_counter()
+    state0, lists0, _, _ = jaxgran.simulate(state0, system, params, be.DT, 0)
+    setup_s = time.perf_counter() - t0
+    out = dict(n_mobile=system.n_mobile, setup_s=setup_s, list_capacity=int(lists0.capacity))
+    for name, observe in (("step", None), ("run", analysis.observer(be.DT))):
+        t0 = time.perf_counter()
+        state, lists, _, _ = jaxgran.simulate(state0, system, params, be.DT, WARMUP,
+                                              sample_every=be.SAMPLE_EVERY, lists=lists0,
+                                              observe=observe)
+        jax.block_until_ready(state)
+        warm = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        state, _, _, info = jaxgran.simulate(state, system, params, be.DT, steps,
+                                             sample_every=be.SAMPLE_EVERY, lists=lists,
+                                             observe=observe)
+        jax.block_until_ready(state)
+        wall = time.perf_counter() - t0
+        out[name] = dict(pps=system.n_mobile * steps / wall, wall_s=wall, warmup_s=warm,
+                         rebuilds=info.rebuilds, peak_rss_mb=be.peak_rss_mb())
+    return out
+
+
+def run_worker(source: str, steps: int) -> dict:
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", source, "--steps", str(steps)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"worker failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
+    line = [s for s in proc.stdout.splitlines() if s.startswith("RESULT ")][-1]
+    return json.loads(line[len("RESULT "):])
+
+
+def batch_rows(n_target: int, batches, steps: int) -> list[dict]:
+    import jax
+    import numpy as np
+
+    import jaxgran
+    from jaxgran.batch import simulate_batch, stack
+
+    source, atoms, _, kind = configuration(n_target)
+    system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=be.V)
+
+    def timed(fn):
+        fn()
+        t0 = time.perf_counter()
+        fn()
+        return time.perf_counter() - t0
+
+    rows = []
+    for b in batches:
+        members = [jaxgran.ContactParams(mu=float(mu))
+                   for mu in (np.linspace(0.3, 0.5, b) if b > 1 else [0.5])]
+
+        def batch(members=members, b=b):
+            results = simulate_batch(stack([state] * b), stack([system] * b), stack(members),
+                                     be.DT, [steps] * b, sample_every=be.SAMPLE_EVERY)
+            jax.block_until_ready(results[-1].state)
+
+        def singles(members=members):
+            for p in members:
+                jax.block_until_ready(jaxgran.simulate(state, system, p, be.DT, steps,
+                                                       sample_every=be.SAMPLE_EVERY)[0])
+
+        n = system.n_mobile
+        t_batch, t_singles = timed(batch), timed(singles)
+        rows.append(dict(B=b, n_mobile=n, configuration=kind, steps=steps,
+                         batch_pps=b * n * steps / t_batch,
+                         singles_pps=b * n * steps / t_singles,
+                         peak_rss_mb=be.peak_rss_mb()))
+        print(f"  B = {b}: batch {rows[-1]['batch_pps']:.3g} pps, singles "
+              f"{rows[-1]['singles_pps']:.3g} pps", flush=True)
+    return rows
+
+
+def size_table(rows) -> str:
+    out = ["| N | configuration | phi | step pps | run pps (sampled analyses) | run / step | "
+           "peak RSS MB | LAMMPS 1-proc pps | LAMMPS 2-proc pps | step / best LAMMPS | "
+           "run / best LAMMPS |",
+           "|" + "---|" * 11]
+    for r in rows:
+        j = r["jaxgran"]
+        lp = [r["lammps"].get(k, {}).get("pps") for k in ("1", "2")]
+        best = max([p for p in lp if p is not None], default=None)
+        out.append(
+            f"| {r['n_mobile']} | {r['configuration']} | {r['phi']:.3f} | "
+            f"{be.fmt(j['step']['pps'])} | {be.fmt(j['run']['pps'])} | "
+            f"{j['run']['pps'] / j['step']['pps']:.2f} | {j['run']['peak_rss_mb']:.0f} | "
+            f"{be.fmt(lp[0])} | {be.fmt(lp[1])} | "
+            f"{be.fmt(j['step']['pps'] / best if best else None, '.2f')} | "
+            f"{be.fmt(j['run']['pps'] / best if best else None, '.2f')} |")
+    return "\n".join(out)
+
+
+def batch_table(rows) -> str:
+    out = ["| B | N per member | batch pps | B single runs pps | batch / singles | peak RSS MB |",
+           "|---|---|---|---|---|---|"]
+    for r in rows:
+        out.append(f"| {r['B']} | {r['n_mobile']} | {be.fmt(r['batch_pps'])} | "
+                   f"{be.fmt(r['singles_pps'])} | {r['batch_pps'] / r['singles_pps']:.2f} | "
+                   f"{r['peak_rss_mb']:.0f} |")
+    return "\n".join(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[2000, 8000, 32000, 188000])
+    ap.add_argument("--batches", type=int, nargs="+", default=[1, 2, 4, 8])
+    ap.add_argument("--batch-n", type=int, default=2000)
+    ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--no-lammps", action="store_true")
+    ap.add_argument("--lammps-max-n", type=int, default=200000)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.steps % be.SAMPLE_EVERY:
+        ap.error(f"--steps must be a multiple of {be.SAMPLE_EVERY}")
+    if a.worker is not None:
+        print("RESULT " + json.dumps(worker(a.worker, a.steps)), flush=True)
+        return
+
+    rows, lammps_version = [], None
+    for n_target in a.sizes:
+        source, atoms, h, kind = configuration(n_target)
+        n = be.n_mobile_of(atoms)
+        row = dict(n_target=n_target, n_mobile=n, configuration=kind, h=h,
+                   phi=be.area_fraction(atoms, h), lammps={})
+        print(f"[N = {n} ({kind}), phi = {row['phi']:.3f}]", flush=True)
+        row["jaxgran"] = j = run_worker(source, a.steps)
+        print(f"  jaxgran: step {j['step']['pps']:.3g} pps, run {j['run']['pps']:.3g} pps, "
+              f"setup {j['setup_s']:.1f} s, peak RSS {j['run']['peak_rss_mb']:.0f} MB",
+              flush=True)
+        if not a.no_lammps and n <= a.lammps_max_n:
+            for p in (1, 2):
+                r = be.run_lammps_size(atoms, a.steps, p)
+                lammps_version = lammps_version or r["version"]
+                row["lammps"][str(p)] = r
+                print(f"  LAMMPS {p} proc: {r['pps']:.3g} pps", flush=True)
+        rows.append(row)
+    print(f"[batches at N ~ {a.batch_n}]", flush=True)
+    brows = batch_rows(a.batch_n, a.batches, a.steps) if a.batches else []
+
+    md = size_table(rows) + "\n\n" + (batch_table(brows) if brows else "")
+    print()
+    print(md)
+    out = a.out or os.path.join(HERE, "results", f"suite_{datetime.date.today()}.json")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    with open(out, "w") as fh:
+        json.dump(dict(date=datetime.datetime.now().isoformat(timespec="seconds"),
+                       command=" ".join(["python", "benchmarks/suite.py"] + sys.argv[1:]),
+                       steps=a.steps, warmup_steps=WARMUP, dt=be.DT,
+                       machine=be.machine_info(lammps_version), sizes=rows, batches=brows,
+                       table_markdown=md), fh, indent=1)
+    print(f"\nwrote {out}")
+
+
+if __name__ == "__main__":
+    main()
