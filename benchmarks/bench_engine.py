@@ -12,6 +12,10 @@ For each target size N (mobile grains: disks + dumbbell lobes) one configuration
 2. in LAMMPS (`jaxgran.lammps.run_lammps`, no dump) on 1 and 2 MPI ranks; the time is the
    "Loop time" LAMMPS reports for the `run`.
 
+jaxgran runs once per `--threads` value (default 1 and all cores), each in its own worker with
+`JAXGRAN_CPU_THREADS` set, as LAMMPS runs once per rank count; the ratio compares the best of
+each.
+
 Throughput is particle-steps per second: n_mobile * steps / wall time. The table is printed as
 markdown and written with machine information to `benchmarks/results/engine_<date>.json`.
 """
@@ -149,11 +153,17 @@ def worker(h, steps: int, warmup_steps: int) -> dict:
     )
 
 
-def run_worker(h, steps: int, warmup_steps: int) -> dict:
+def run_worker(h, steps: int, warmup_steps: int, threads: int | None = None) -> dict:
+    """One size in a fresh process; `threads`: the cores XLA may use (JAXGRAN_CPU_THREADS),
+    None for all."""
     cmd = [sys.executable, os.path.abspath(__file__), "--worker",
            h if isinstance(h, str) else repr(h), "--steps", str(steps),
            "--warmup-steps", str(warmup_steps)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    env = dict(os.environ)
+    env.pop("JAXGRAN_CPU_THREADS", None)
+    if threads is not None:
+        env["JAXGRAN_CPU_THREADS"] = str(threads)
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"worker failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     line = [s for s in proc.stdout.splitlines() if s.startswith("RESULT ")][-1]
@@ -221,15 +231,20 @@ def fmt(x, spec=".3g"):
 
 
 def table(rows) -> str:
-    out = ["| N | phi | jaxgran pps | jaxgran peak RSS MB | LAMMPS 1-proc pps | "
-           "LAMMPS 2-proc pps | jaxgran / best LAMMPS |",
-           "|---|---|---|---|---|---|---|"]
+    """Markdown: jaxgran on 1 and 2 cores (JAXGRAN_CPU_THREADS) and LAMMPS on 1 and 2 ranks;
+    the ratio is the best jaxgran figure over the best LAMMPS one."""
+    out = ["| N | phi | jaxgran 1-core pps | jaxgran 2-core pps | jaxgran peak RSS MB | "
+           "LAMMPS 1-proc pps | LAMMPS 2-proc pps | best jaxgran / best LAMMPS |",
+           "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lp = [r["lammps"].get(k, {}).get("pps") for k in ("1", "2")]
+        jp = [r.get("jaxgran_threads", {}).get(k, {}).get("pps") for k in ("1", "2")]
+        if not any(jp):
+            jp = [None, r["jaxgran"]["pps"]]
         best = max([p for p in lp if p is not None], default=None)
-        ratio = r["jaxgran"]["pps"] / best if best else None
+        ratio = max(p for p in jp if p is not None) / best if best else None
         r["ratio_jaxgran_over_best_lammps"] = ratio
-        out.append(f"| {r['n_mobile']} | {r['phi']:.3f} | {fmt(r['jaxgran']['pps'])} | "
+        out.append(f"| {r['n_mobile']} | {r['phi']:.3f} | {fmt(jp[0])} | {fmt(jp[1])} | "
                    f"{r['jaxgran']['peak_rss_mb']:.0f} | {fmt(lp[0])} | {fmt(lp[1])} | "
                    f"{fmt(ratio, '.3f')} |")
     return "\n".join(out)
@@ -243,6 +258,8 @@ def main(argv=None):
                     help="steps of the warm-up call (default: one 200-step chunk plus the "
                          "remainder of --steps, so that every chunk shape is compiled)")
     ap.add_argument("--nprocs", type=int, nargs="+", default=[1, 2], help="LAMMPS ranks")
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, len(os.sched_getaffinity(0))],
+                    help="cores jaxgran may use (JAXGRAN_CPU_THREADS), one worker each")
     ap.add_argument("--quick", action="store_true", help="sizes 500 2000, 200 steps")
     ap.add_argument("--no-lammps", action="store_true")
     ap.add_argument("--out", default=None, help="JSON path (default benchmarks/results/...)")
@@ -290,11 +307,15 @@ def main(argv=None):
                    configuration="dense (grown)" if a.dense else "lattice")
         print(f"[N={n} (target {n_target}), lx={row['lx']:.4f} m, h={h:.4f} m, "
               f"phi={row['phi']:.3f}]", flush=True)
-        row["jaxgran"] = run_worker(path if a.dense else h, steps, warmup)
-        j = row["jaxgran"]
-        print(f"  jaxgran: {j['pps']:.3g} pps, {j['wall_s']:.2f} s for {steps} steps, warm-up "
-              f"{j['warmup_s']:.1f} s ({warmup} steps), rebuilds {j['rebuilds']}, peak RSS "
-              f"{j['peak_rss_mb']:.0f} MB", flush=True)
+        row["jaxgran_threads"] = {}
+        for threads in a.threads:
+            j = run_worker(path if a.dense else h, steps, warmup, threads)
+            row["jaxgran_threads"][str(threads)] = j
+            print(f"  jaxgran on {threads} core(s): {j['pps']:.3g} pps, {j['wall_s']:.2f} s for "
+                  f"{steps} steps, warm-up {j['warmup_s']:.1f} s ({warmup} steps), rebuilds "
+                  f"{j['rebuilds']}, peak RSS {j['peak_rss_mb']:.0f} MB", flush=True)
+        # "jaxgran": the figure on all cores, as the tables before the 1-core column had it
+        row["jaxgran"] = row["jaxgran_threads"][str(max(a.threads))]
         if not a.no_lammps:
             for p in a.nprocs:
                 r = run_lammps_size(atoms, steps, p)

@@ -12,15 +12,18 @@ For each size, in a fresh worker process (so that the peak RSS is that size's):
   otherwise `bench_engine.atoms_for`'s lattice (phi ~ 0.73, also half dumbbells; a dense
   188 000 would take hours to grow on this CPU);
 - **step**: `simulate` with the bare observables (drag, N_c), after a warm-up that compiles
-  the chunk and the rebuild, `--steps` steps (rebuilds included);
-- **run**: the same with `analysis.observer` (contacts re-evaluated at every sample: stress per
-  particle, profile ahead, angular distribution, contact types, overlap guard), sampling
-  every 100 steps as a drag run does; coarse-grained field frames are not included (their
-  cost is `benchmarks/analysis_cost.py`'s);
-- LAMMPS (`bench_engine.run_lammps_size`) on 1 and 2 ranks, same atoms, its loop time.
+  the chunk and the rebuild, `--steps` steps (rebuilds included; a reallocation of the lists
+  inside the timed call, which recompiles, is counted in the JSON);
+- **run**: the same, continuing, with `analysis.observer` (contacts re-evaluated at every
+  sample: stress per particle, profile ahead, angular distribution, contact types, overlap
+  guard), sampling every 100 steps as a drag run does; coarse-grained field frames are not
+  included (their cost is `benchmarks/analysis_cost.py`'s);
+- both on 1 and on 2 cores (`JAXGRAN_CPU_THREADS`, one worker each), as LAMMPS runs on 1
+  and 2 ranks (`bench_engine.run_lammps_size`, same atoms, its loop time); the ratios compare
+  the best of each.
 
-Then a batch table at `--batch-n`: `simulate_batch` of B members (mu from 0.3 to 0.5) against B
-single runs, each timed after an untimed call of the same shapes.
+Then a batch table at `--batch-n`, on all cores: `simulate_batch` of B members (mu from 0.3
+to 0.5) against B single runs, each timed after an untimed call of the same shapes.
 
 float64 throughout: float32 has not been shown accurate for this study (not measured). Prints
 both tables as markdown and writes `benchmarks/results/suite_<date>.json`.
@@ -71,27 +74,35 @@ def worker(source: str, steps: int) -> dict:
     state0, lists0, _, _ = jaxgran.simulate(state0, system, params, be.DT, 0)
     setup_s = time.perf_counter() - t0
     out = dict(n_mobile=system.n_mobile, setup_s=setup_s, list_capacity=int(lists0.capacity))
+    # each phase continues from the last one's state and lists: a warm-up that compiles the
+    # chunk and the rebuild (and lets the lists grow to the contacts that form), then the timed
+    # call; the sampled-analyses run comes after the bare one
+    state, lists = state0, lists0
     for name, observe in (("step", None), ("run", analysis.observer(be.DT))):
         t0 = time.perf_counter()
-        state, lists, _, _ = jaxgran.simulate(state0, system, params, be.DT, WARMUP,
-                                              sample_every=be.SAMPLE_EVERY, lists=lists0,
-                                              observe=observe)
+        state, lists, _, warm_info = jaxgran.simulate(state, system, params, be.DT, WARMUP,
+                                                      sample_every=be.SAMPLE_EVERY, lists=lists,
+                                                      observe=observe)
         jax.block_until_ready(state)
         warm = time.perf_counter() - t0
         t0 = time.perf_counter()
-        state, _, _, info = jaxgran.simulate(state, system, params, be.DT, steps,
-                                             sample_every=be.SAMPLE_EVERY, lists=lists,
-                                             observe=observe)
+        state, lists, _, info = jaxgran.simulate(state, system, params, be.DT, steps,
+                                                 sample_every=be.SAMPLE_EVERY, lists=lists,
+                                                 observe=observe)
         jax.block_until_ready(state)
         wall = time.perf_counter() - t0
         out[name] = dict(pps=system.n_mobile * steps / wall, wall_s=wall, warmup_s=warm,
-                         rebuilds=info.rebuilds, peak_rss_mb=be.peak_rss_mb())
+                         rebuilds=info.rebuilds, reallocations=info.reallocations,
+                         warmup_reallocations=warm_info.reallocations,
+                         redone_chunks=info.redone_chunks, list_capacity=int(lists.capacity),
+                         peak_rss_mb=be.peak_rss_mb())
     return out
 
 
-def run_worker(source: str, steps: int) -> dict:
+def run_worker(source: str, steps: int, threads: int) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", source, "--steps", str(steps)]
-    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    env = dict(os.environ, JAXGRAN_CPU_THREADS=str(threads))
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if proc.returncode != 0:
         raise RuntimeError(f"worker failed ({proc.returncode}):\n{proc.stderr[-3000:]}")
     line = [s for s in proc.stdout.splitlines() if s.startswith("RESULT ")][-1]
@@ -141,21 +152,26 @@ def batch_rows(n_target: int, batches, steps: int) -> list[dict]:
 
 
 def size_table(rows) -> str:
-    out = ["| N | configuration | phi | step pps | run pps (sampled analyses) | run / step | "
-           "peak RSS MB | LAMMPS 1-proc pps | LAMMPS 2-proc pps | step / best LAMMPS | "
-           "run / best LAMMPS |",
-           "|" + "---|" * 11]
+    out = ["| N | configuration | phi | step pps, 1 core | step pps, 2 cores | run pps, 1 core | "
+           "run pps, 2 cores | peak RSS MB | LAMMPS 1-proc pps | LAMMPS 2-proc pps | "
+           "best step / best LAMMPS | best run / best LAMMPS |",
+           "|" + "---|" * 12]
     for r in rows:
         j = r["jaxgran"]
+        cores = [j.get(k) for k in ("1", "2")]
+        step = [c["step"]["pps"] if c else None for c in cores]
+        run = [c["run"]["pps"] if c else None for c in cores]
+        rss = max(c["run"]["peak_rss_mb"] for c in cores if c)
         lp = [r["lammps"].get(k, {}).get("pps") for k in ("1", "2")]
         best = max([p for p in lp if p is not None], default=None)
+        best_step = max(p for p in step if p is not None)
+        best_run = max(p for p in run if p is not None)
         out.append(
             f"| {r['n_mobile']} | {r['configuration']} | {r['phi']:.3f} | "
-            f"{be.fmt(j['step']['pps'])} | {be.fmt(j['run']['pps'])} | "
-            f"{j['run']['pps'] / j['step']['pps']:.2f} | {j['run']['peak_rss_mb']:.0f} | "
-            f"{be.fmt(lp[0])} | {be.fmt(lp[1])} | "
-            f"{be.fmt(j['step']['pps'] / best if best else None, '.2f')} | "
-            f"{be.fmt(j['run']['pps'] / best if best else None, '.2f')} |")
+            f"{be.fmt(step[0])} | {be.fmt(step[1])} | {be.fmt(run[0])} | {be.fmt(run[1])} | "
+            f"{rss:.0f} | {be.fmt(lp[0])} | {be.fmt(lp[1])} | "
+            f"{be.fmt(best_step / best if best else None, '.2f')} | "
+            f"{be.fmt(best_run / best if best else None, '.2f')} |")
     return "\n".join(out)
 
 
@@ -175,6 +191,8 @@ def main(argv=None):
     ap.add_argument("--batches", type=int, nargs="+", default=[1, 2, 4, 8])
     ap.add_argument("--batch-n", type=int, default=2000)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--threads", type=int, nargs="+", default=[1, 2],
+                    help="cores jaxgran may use (JAXGRAN_CPU_THREADS), one worker each")
     ap.add_argument("--no-lammps", action="store_true")
     ap.add_argument("--lammps-max-n", type=int, default=200000)
     ap.add_argument("--out", default=None)
@@ -193,10 +211,12 @@ def main(argv=None):
         row = dict(n_target=n_target, n_mobile=n, configuration=kind, h=h,
                    phi=be.area_fraction(atoms, h), lammps={})
         print(f"[N = {n} ({kind}), phi = {row['phi']:.3f}]", flush=True)
-        row["jaxgran"] = j = run_worker(source, a.steps)
-        print(f"  jaxgran: step {j['step']['pps']:.3g} pps, run {j['run']['pps']:.3g} pps, "
-              f"setup {j['setup_s']:.1f} s, peak RSS {j['run']['peak_rss_mb']:.0f} MB",
-              flush=True)
+        row["jaxgran"] = {}
+        for threads in a.threads:
+            row["jaxgran"][str(threads)] = j = run_worker(source, a.steps, threads)
+            print(f"  jaxgran on {threads} core(s): step {j['step']['pps']:.3g} pps, run "
+                  f"{j['run']['pps']:.3g} pps, setup {j['setup_s']:.1f} s, peak RSS "
+                  f"{j['run']['peak_rss_mb']:.0f} MB", flush=True)
         if not a.no_lammps and n <= a.lammps_max_n:
             for p in (1, 2):
                 r = be.run_lammps_size(atoms, a.steps, p)

@@ -7,6 +7,11 @@ import jax
 # |x| ~ 3 m, which float32 cannot resolve.
 jax.config.update("jax_enable_x64", True)
 
+# JAXGRAN_CPU_THREADS: the cores XLA's CPU runtime may use, before its backend exists
+from . import threads as _threads  # noqa: E402
+
+_threads.from_environment()
+
 from .contact import ContactParams, hertz_history  # noqa: E402
 from .lammps_data import AtomData, read_data, write_data  # noqa: E402
 from .simulation import RunInfo, SimulationError, simulate  # noqa: E402

@@ -177,8 +177,8 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
 
     **Arguments:** the current `state`, the `system`, the `skin` (m), optional capacities for
     the intruder list (default: 1.5x the current count + 16) and for the pruned pair list
-    (default: `pair_multiplier` x the current count + 64), and jax-md's capacity multiplier
-    (its candidate list and cells).
+    (default: `pair_multiplier` x the current count + 64; always rounded up to a multiple of
+    `PAIR_ALIGNMENT`), and jax-md's capacity multiplier (its candidate list and cells).
 
     Every slot of the pair list is computed every step, padding included, so its headroom is
     kept small (1.2x measured 1.7x faster than 1.5x on a dense packing); an overflow costs a
@@ -199,7 +199,20 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
     if pair_capacity is None:
         count = int(jnp.sum(_within_pair_cutoff(nbrs, position, system, skin)))
         pair_capacity = int(pair_multiplier * count) + 64
-    return _finish(nbrs, state, system, skin, intruder_capacity, pair_capacity)
+    return _finish(nbrs, state, system, skin, intruder_capacity,
+                   round_capacity(pair_capacity))
+
+
+#: pair capacities are multiples of this: on the CPU an odd capacity made the whole step 1.55x
+#: slower than the even ones beside it (dense N = 8 132: 17 759 slots 1 410 us a step, 17 758
+#: and 17 760 slots 900 us; benchmarks/RESULTS.md), the cost of the `[2, K]` spring rows and
+#: `[K, 2]` force rows not starting on a vector boundary
+PAIR_ALIGNMENT = 64
+
+
+def round_capacity(capacity: int) -> int:
+    """`capacity` rounded up to a multiple of `PAIR_ALIGNMENT`."""
+    return -(-int(capacity) // PAIR_ALIGNMENT) * PAIR_ALIGNMENT
 
 
 #: the first cell-list functions jax-md made for each set of list functions

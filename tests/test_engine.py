@@ -144,10 +144,12 @@ def test_tiny_capacity_recovers_and_matches_generous_one():
     system, state, _ = drag_system()
     tiny = nl.allocate(state, system, 0.0012, intruder_capacity=1, pair_capacity=2,
                        capacity_multiplier=0.6)
-    assert tiny.capacity == 2 and tiny.intruder_neighbors.shape == (1,)
+    # pair capacities are rounded up to whole vector rows (an odd one was 1.55x slower)
+    assert tiny.capacity == nl.PAIR_ALIGNMENT and tiny.intruder_neighbors.shape == (1,)
     tiny_state = jg.state.replace(state, springs=nl.empty_springs(tiny))
-    a, _, sa, ia = jg.simulate(tiny_state, system, FRICTIONAL, 2e-6, 2500, sample_every=50,
-                               skin=0.0012, lists=tiny)
+    a, grown, sa, ia = jg.simulate(tiny_state, system, FRICTIONAL, 2e-6, 2500, sample_every=50,
+                                   skin=0.0012, lists=tiny)
+    assert grown.capacity > tiny.capacity and grown.capacity % nl.PAIR_ALIGNMENT == 0
     b, _, sb, ib = jg.simulate(state, system, FRICTIONAL, 2e-6, 2500, sample_every=50,
                                skin=0.0012)
     assert ia.reallocations >= 1

@@ -1,0 +1,42 @@
+"""JAXGRAN_CPU_THREADS: the cores XLA's CPU runtime may use (`jaxgran.threads`)."""
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from jaxgran import threads
+
+
+def _import_jaxgran(value):
+    env = dict(os.environ, JAXGRAN_CPU_THREADS=value)
+    code = ("import os, jaxgran, jax.numpy as jnp; jnp.ones(2).block_until_ready(); "
+            "print(len(os.sched_getaffinity(0)))")
+    return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_one_thread_restricts_the_process_before_the_backend():
+    proc = _import_jaxgran("1")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.strip().splitlines()[-1] == "1"
+
+
+@pytest.mark.parametrize("value", ["0", "many", str(len(os.sched_getaffinity(0)) + 1)])
+def test_bad_value_names_the_variable_and_the_range(value):
+    proc = _import_jaxgran(value)
+    assert proc.returncode != 0
+    allowed = len(os.sched_getaffinity(0))
+    assert (f"JAXGRAN_CPU_THREADS must be an integer from 1 to {allowed}" in proc.stderr), \
+        proc.stderr[-2000:]
+
+
+def test_too_late_once_the_backend_exists():
+    # this test process has made its backend already (jaxgran imports jax-md)
+    allowed = len(os.sched_getaffinity(0))
+    if allowed == 1:
+        pytest.skip("one core: every valid limit is already in force")
+    with pytest.raises(RuntimeError, match="comes too late"):
+        threads.limit_cpu_threads(1)
+    assert len(os.sched_getaffinity(0)) == allowed
