@@ -48,11 +48,10 @@ def evaluate_forces(state: State, system: System, lists: ContactLists, params: C
     intruder = state.intruder
     intruder_spring = state.springs.intruder
     if system.has_intruder:
-        f_add, t_add, f_intruder, intruder_spring = intruder_forces(
+        force, torque, f_intruder, intruder_spring = intruder_forces(
             p.position, p.velocity, p.spin, state.springs.intruder, intruder, lists, system,
-            params, dt, update_spring,
+            params, dt, update_spring, grain_force=force, grain_torque=torque,
         )
-        force, torque = force + f_add, torque + t_add
         intruder = replace(intruder, force=f_intruder)
     n, nb = system.n_disks, system.n_bodies
     b = state.bodies
@@ -61,18 +60,19 @@ def evaluate_forces(state: State, system: System, lists: ContactLists, params: C
         force[n:].reshape(nb, 2, 2), torque[n:].reshape(nb, 2), lever
     )
     # background viscous damping (zero in the drag experiment): F = -c m v, T = -c I omega,
-    # on free disks and on dumbbell bodies as wholes
+    # on free disks and on dumbbell bodies as wholes; written with the walls' zero rows as one
+    # concatenation (an update of the disk rows and then a concatenation were two passes)
     c = params.viscous
-    force = force.at[:n].add(-c * system.mass[:n, None] * p.velocity[:n])
-    torque = torque.at[:n].add(-c * system.disk_inertia * p.spin[:n])
-    body_force = body_force - c * system.body_mass[:, None] * b.velocity
-    body_torque = body_torque - c * system.body_inertia * b.spin
     walls = system.n_walls
     particles = replace(
         p,
-        force=jnp.concatenate([force, jnp.zeros((walls, 2), force.dtype)]),
-        torque=jnp.concatenate([torque, jnp.zeros((walls,), torque.dtype)]),
+        force=jnp.concatenate([force[:n] - c * system.mass[:n, None] * p.velocity[:n], force[n:],
+                               jnp.zeros((walls, 2), force.dtype)]),
+        torque=jnp.concatenate([torque[:n] - c * system.disk_inertia * p.spin[:n], torque[n:],
+                                jnp.zeros((walls,), torque.dtype)]),
     )
+    body_force = body_force - c * system.body_mass[:, None] * b.velocity
+    body_torque = body_torque - c * system.body_inertia * b.spin
     return replace(
         state,
         particles=particles,

@@ -41,8 +41,12 @@ def intruder_pairs(position, velocity, spin, spring, intruder: Intruder, lists: 
 
 
 def intruder_forces(position, velocity, spin, spring, intruder: Intruder, lists: ContactLists,
-                    system: System, params: ContactParams, dt, update_spring: bool = True):
+                    system: System, params: ContactParams, dt, update_spring: bool = True,
+                    grain_force=None, grain_torque=None):
     """Forces between the intruder and the grains.
+
+    `grain_force` `[n_mobile, 2]` and `grain_torque` `[n_mobile]`, if given, are the
+    accumulators the grains' shares are added to (saves a zero array and a pass over it).
 
     **Returns:** `(grain_force [n_mobile, 2], grain_torque [n_mobile], intruder_force [2],
     spring [C, 2])`. The intruder's force is minus the sum of the forces on its partners.
@@ -52,8 +56,12 @@ def intruder_forces(position, velocity, spin, spring, intruder: Intruder, lists:
     idx = lists.intruder_neighbors
     f = jnp.stack([pairs.force_x, pairs.force_y], axis=-1)
     n_mobile = system.n_mobile
-    grain_force = jnp.zeros((n_mobile, 2), f.dtype).at[idx].add(f, mode="drop")
-    grain_torque = jnp.zeros((n_mobile,), f.dtype).at[idx].add(pairs.torque_i, mode="drop")
+    if grain_force is None:
+        grain_force = jnp.zeros((n_mobile, 2), f.dtype)
+    if grain_torque is None:
+        grain_torque = jnp.zeros((n_mobile,), f.dtype)
+    grain_force = grain_force.at[idx].add(f, mode="drop")
+    grain_torque = grain_torque.at[idx].add(pairs.torque_i, mode="drop")
     intruder_force = -jnp.sum(f, axis=0)
     spring = jnp.stack([pairs.spring_x, pairs.spring_y], axis=-1)
     return grain_force, grain_torque, intruder_force, spring
