@@ -74,23 +74,21 @@ def worker(source: str, steps: int) -> dict:
     state0, lists0, _, _ = jaxgran.simulate(state0, system, params, be.DT, 0)
     setup_s = time.perf_counter() - t0
     out = dict(n_mobile=system.n_mobile, setup_s=setup_s, list_capacity=int(lists0.capacity))
+    def timed(state, lists, n_steps, observe):
+        t0 = time.perf_counter()
+        state, lists, _, info = jaxgran.simulate(state, system, params, be.DT, n_steps,
+                                                 sample_every=be.SAMPLE_EVERY, lists=lists,
+                                                 observe=observe)
+        jax.block_until_ready(state)
+        return state, lists, info, time.perf_counter() - t0
+
     # each phase continues from the last one's state and lists: a warm-up that compiles the
     # chunk and the rebuild (and lets the lists grow to the contacts that form), then the timed
     # call; the sampled-analyses run comes after the bare one
     state, lists = state0, lists0
     for name, observe in (("step", None), ("run", analysis.observer(be.DT))):
-        t0 = time.perf_counter()
-        state, lists, _, warm_info = jaxgran.simulate(state, system, params, be.DT, WARMUP,
-                                                      sample_every=be.SAMPLE_EVERY, lists=lists,
-                                                      observe=observe)
-        jax.block_until_ready(state)
-        warm = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        state, lists, _, info = jaxgran.simulate(state, system, params, be.DT, steps,
-                                                 sample_every=be.SAMPLE_EVERY, lists=lists,
-                                                 observe=observe)
-        jax.block_until_ready(state)
-        wall = time.perf_counter() - t0
+        state, lists, warm_info, warm = timed(state, lists, WARMUP, observe)
+        state, lists, info, wall = timed(state, lists, steps, observe)
         out[name] = dict(pps=system.n_mobile * steps / wall, wall_s=wall, warmup_s=warm,
                          rebuilds=info.rebuilds, reallocations=info.reallocations,
                          warmup_reallocations=warm_info.reallocations,
