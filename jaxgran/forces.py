@@ -23,8 +23,8 @@ def materialize(arrays, one):
     XLA's CPU compiler fuses cheap elementwise producers into every consumer, so the gathers
     and differences feeding the contact law were recomputed inside each of the ~20 loops it
     split the law into; it never duplicates a division. `one` must be a traced 1.0 (`dt / dt`),
-    or the division would be folded away. Measured: dense N = 8 132 step 1.2x faster
-    (benchmarks/RESULTS.md).
+    or the division would be folded away. Measured: dense N = 8 132 step 700-760 -> 620-660 us
+    on top of the contact law's own pass reductions (benchmarks/RESULTS.md).
     """
     return tuple(a / one for a in arrays)
 

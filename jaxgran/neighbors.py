@@ -205,8 +205,8 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
 
 #: pair capacities are multiples of this: on the CPU an odd capacity made the whole step 1.55x
 #: slower than the even ones beside it (dense N = 8 132: 17 759 slots 1 410 us a step, 17 758
-#: and 17 760 slots 900 us; benchmarks/RESULTS.md), the cost of the `[2, K]` spring rows and
-#: `[K, 2]` force rows not starting on a vector boundary
+#: and 17 760 slots 900 us; benchmarks/RESULTS.md). Not traced further; probably the rows of
+#: the `[2, K]` springs then start off a vector boundary
 PAIR_ALIGNMENT = 64
 
 
