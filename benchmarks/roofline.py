@@ -44,6 +44,7 @@ for p in (ROOT, HERE):
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+from bench_engine import DT, V, fmt, load_or_make_dense  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -126,8 +127,6 @@ def step_costs(path, steps, repeats):
     from jaxgran import simulation
     from jaxgran.integrate import step
 
-    from bench_engine import DT, V
-
     atoms = jaxgran.read_data(path)
     system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=V)
     params = jaxgran.ContactParams(mu=0.5)
@@ -150,10 +149,6 @@ def step_costs(path, steps, repeats):
         min_flops=jaxpr_flops(jax.make_jaxpr(step)(state, system, lists, params, DT).jaxpr),
         min_bytes=PAIR_BYTES * k + PARTICLE_BYTES * n,
     )
-
-
-def fmt(x):
-    return f"{x:.3g}"
 
 
 def table(limits, rows):
@@ -185,7 +180,6 @@ def main(argv=None):
     args = ap.parse_args(argv)
     packings = args.packings
     if not packings:
-        from bench_engine import load_or_make_dense
         packings = [load_or_make_dense(n)[0] for n in (2000, 8000)]
         big = os.path.join(HERE, "data", "dense_32000_phi0.8.data")
         if os.path.exists(big):
