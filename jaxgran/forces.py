@@ -10,8 +10,12 @@ scatter-add (see benchmarks/RESULTS.md).
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 
+from . import native
 from .contact import ContactParams, PairResult, hertz_history
 from .neighbors import ContactLists, minimum_image
 from .state import System
@@ -61,8 +65,47 @@ def grain_forces(position, velocity, spin, spring, lists: ContactLists, system: 
                  params: ContactParams, dt, update_spring: bool = True):
     """Total grain-grain and grain-wall contact force and torque on each mobile disk.
 
+    On the CPU in float64 this is the native kernel (`native.py`) where it is available, with
+    the JAX law's vjp as its gradient; elsewhere the JAX law (`jax_grain_forces`).
+
     **Returns:** `(force [n_mobile, 2], torque [n_mobile], spring [2, K])`.
     """
+    if position.dtype == jnp.float64 and native.available():
+        return _native_or_jax(update_spring, position, velocity, spin, spring, lists, system,
+                              params, dt)
+    return jax_grain_forces(position, velocity, spin, spring, lists, system, params, dt,
+                            update_spring)
+
+
+@functools.partial(jax.custom_vjp, nondiff_argnums=(0,))
+def _native_or_jax(update_spring, position, velocity, spin, spring, lists, system, params, dt):
+    def on_cpu(*args):
+        return native.grain_forces(*args, update_spring)
+
+    def elsewhere(*args):
+        return jax_grain_forces(*args, update_spring)
+
+    # the FFI target exists on the CPU only; other platforms lower the JAX law
+    return jax.lax.platform_dependent(position, velocity, spin, spring, lists, system, params,
+                                      dt, cpu=on_cpu, default=elsewhere)
+
+
+def _native_forward(update_spring, *args):
+    return _native_or_jax(update_spring, *args), args
+
+
+def _jax_law_backward(update_spring, args, cotangent):
+    # the gradient of the same law written in JAX, evaluated at the saved inputs
+    _, vjp = jax.vjp(lambda *a: jax_grain_forces(*a, update_spring), *args)
+    return vjp(cotangent)
+
+
+_native_or_jax.defvjp(_native_forward, _jax_law_backward)
+
+
+def jax_grain_forces(position, velocity, spin, spring, lists: ContactLists, system: System,
+                     params: ContactParams, dt, update_spring: bool = True):
+    """`grain_forces` with the JAX law (any platform and dtype, differentiable)."""
     pairs = grain_pairs(position, velocity, spin, spring, lists, system, params, dt,
                         update_spring)
     n_mobile = system.n_mobile

@@ -1,0 +1,230 @@
+// The grain-pair contact forces of one step in one pass over the half list, for XLA's CPU
+// backend (an XLA FFI custom call; Python side in jaxgran/native.py, which compiles this file).
+//
+// The same law as jaxgran/contact.py (`hertz_history`, LAMMPS `gran/hertz/history`,
+// dampflag = 1), written once more as one loop because XLA's CPU compiler splits the JAX law
+// into about 20 loops over the pair slots that each re-read the gathered inputs. Every line
+// below mirrors a line of `hertz_history` and `forces.grain_forces`; the tests compare the two
+// to rounding. Gradients and GPUs use the JAX law.
+//
+// With del = x_i - x_j (minimum image), r = |del|, vr = v_i - v_j, spins w about z:
+//   xi        = r_i + r_j - r                                 contact iff xi > 0
+//   polyhertz = sqrt(xi r_i r_j / (r_i + r_j))
+//   ccel      = polyhertz (k_n xi / r - m_eff gamma_n (vr . del) / r^2)       F_n = ccel del
+//   vtr       = vr - del (vr . del) / r^2 + (r_i w_i + r_j w_j) / r (del_y, -del_x)
+//   s        += vtr dt ;  s -= del (s . del) / r^2
+//   F_t       = -polyhertz (k_t s + m_eff gamma_t vtr), capped at mu |F_n|
+//   torque_i  = r_i t, torque_j = r_j t, t = (del_y F_t,x - del_x F_t,y) / r
+// Force +F on i, -F on j; rows >= n_mobile (walls, padding) receive nothing.
+
+#include <cmath>
+#include <cstdint>
+#include <vector>
+
+#include "xla/ffi/api/ffi.h"
+
+namespace ffi = xla::ffi;
+
+namespace {
+
+struct Law {
+  double kn, kt, gamma_n, gamma_t, mu, dt, lx, ly;
+};
+
+// What the law gives for one pair: force on i, torque per radius, updated spring.
+struct PairOut {
+  double fx, fy, t, sx, sy;
+};
+
+// Per-pair law: inputs of slot k (and its spring sx, sy from the last step).
+// Branch-free (selects only; the two options are template arguments) so that the compiler can
+// vectorize the loop over slots.
+template <bool periodic_y, bool update_spring>
+inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double vry, double wi,
+                        double wj, double ri, double rj, double meff, double reduced,
+                        bool cand, double sx, double sy) {
+  // minimum image: x always, y for periodic_y boxes (round half to even, like jnp.round)
+  dx = dx - law.lx * std::nearbyint(dx / law.lx);
+  if constexpr (periodic_y) dy = dy - law.ly * std::nearbyint(dy / law.ly);
+
+  double rsq = dx * dx + dy * dy;
+  const double radsum = ri + rj;
+  const bool touching = cand && (rsq < radsum * radsum);
+  rsq = touching ? rsq : 1.0;
+  const double r = std::sqrt(rsq);
+  const double rinv = 1.0 / r;
+  const double rsqinv = rinv * rinv;
+  const double overlap = touching ? radsum - r : 0.0;
+
+  // relative velocity: normal and tangential parts, spins with full radii
+  const double vnnr = vrx * dx + vry * dy;
+  const double vtx = vrx - dx * vnnr * rsqinv;
+  const double vty = vry - dy * vnnr * rsqinv;
+  const double wr = (ri * wi + rj * wj) * rinv;
+  const double vtrx = vtx + dy * wr;
+  const double vtry = vty - dx * wr;
+
+  // normal force: polyhertz (k_n xi - m_eff gamma_n v_n) along del
+  const double polyhertz = touching ? std::sqrt(overlap * reduced) : 0.0;
+  const double damp = meff * law.gamma_n * vnnr * rsqinv;
+  const double ccel = polyhertz * (law.kn * overlap * rinv - damp);
+
+  // spring: accumulate the slip, then project onto the tangent
+  if constexpr (update_spring) {
+    sx = sx + vtrx * law.dt;
+    sy = sy + vtry * law.dt;
+  }
+  const bool has_spring = sx * sx + sy * sy != 0.0;
+  if constexpr (update_spring) {
+    const double rsht = (sx * dx + sy * dy) * rsqinv;
+    sx = sx - rsht * dx;
+    sy = sy - rsht * dy;
+  }
+
+  // tangential force, capped at mu |F_n| (compared squared, as in contact.py)
+  const double damp_t = meff * law.gamma_t;
+  double fsx = -polyhertz * (law.kt * sx + damp_t * vtrx);
+  double fsy = -polyhertz * (law.kt * sy + damp_t * vtry);
+  const double fs_sq = fsx * fsx + fsy * fsy;
+  const double fn = law.mu * std::fabs(ccel * r);
+  const bool sliding = fs_sq > fn * fn;
+  const double ratio = fn * (1.0 / std::sqrt(sliding ? fs_sq : 1.0));
+  const double slip = meff * (law.gamma_t / law.kt);
+  const double slipx = slip * vtrx;
+  const double slipy = slip * vtry;
+  const bool rescale = sliding && has_spring;
+  sx = rescale ? ratio * (sx + slipx) - slipx : sx;
+  sy = rescale ? ratio * (sy + slipy) - slipy : sy;
+  const double scale = sliding ? (has_spring ? ratio : 0.0) : 1.0;
+  fsx = fsx * scale;
+  fsy = fsy * scale;
+
+  return PairOut{touching ? dx * ccel + fsx : 0.0, touching ? dy * ccel + fsy : 0.0,
+                 touching ? rinv * (dy * fsx - dx * fsy) : 0.0, touching ? sx : 0.0,
+                 touching ? sy : 0.0};
+}
+
+// The law over all slots into per-slot results. Everything the loop touches is a restrict
+// parameter (GCC trusts restrict on parameters only) and the loop stores nothing into the
+// particles, so it vectorizes (AVX-512 gathers for the particle data).
+template <bool periodic_y, bool update_spring>
+void law_loop(const Law& law, const double* __restrict x, const double* __restrict v,
+              const double* __restrict w, const int32_t* __restrict pi,
+              const int32_t* __restrict pj,
+              const double* __restrict rad_i, const double* __restrict rad_j,
+              const double* __restrict meff, const double* __restrict red,
+              const double* __restrict spring_in, double* __restrict spring_out,
+              double* __restrict pair_fx, double* __restrict pair_fy,
+              double* __restrict pair_t, int64_t n, int64_t k_total) {
+  const int32_t last = static_cast<int32_t>(n - 1);
+  for (int64_t k = 0; k < k_total; ++k) {
+    // a slot holds a pair iff both indices are particles (`ContactLists.candidate`, as
+    // neighbors._pair_constants defines it; reading that bool array defeats vectorization);
+    // empty slots hold N, clipped to N - 1 like jnp.take(mode="clip")
+    const bool cand = (pi[k] <= last) & (pj[k] <= last);
+    const int32_t i = pi[k] < 0 ? 0 : (pi[k] > last ? last : pi[k]);
+    const int32_t j = pj[k] < 0 ? 0 : (pj[k] > last ? last : pj[k]);
+    const PairOut out = pair_law<periodic_y, update_spring>(
+        law, x[2 * i] - x[2 * j], x[2 * i + 1] - x[2 * j + 1], v[2 * i] - v[2 * j],
+        v[2 * i + 1] - v[2 * j + 1], w[i], w[j], rad_i[k], rad_j[k], meff[k], red[k],
+        cand, spring_in[k], spring_in[k_total + k]);
+    spring_out[k] = out.sx;
+    spring_out[k_total + k] = out.sy;
+    pair_fx[k] = out.fx;
+    pair_fy[k] = out.fy;
+    pair_t[k] = out.t;
+  }
+}
+
+ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
+                           ffi::Buffer<ffi::F64> velocity,   // [N, 2]
+                           ffi::Buffer<ffi::F64> spin,       // [N]
+                           ffi::Buffer<ffi::F64> spring,     // [2, K]
+                           ffi::Buffer<ffi::S32> pair_i,     // [K]
+                           ffi::Buffer<ffi::S32> pair_j,     // [K]
+                           ffi::Buffer<ffi::F64> radius_i,   // [K]
+                           ffi::Buffer<ffi::F64> radius_j,   // [K]
+                           ffi::Buffer<ffi::F64> m_eff,      // [K]
+                           ffi::Buffer<ffi::F64> reduced,    // [K]
+                           ffi::Buffer<ffi::F64> radius,     // [n_mobile]
+                           ffi::Buffer<ffi::F64> scalars,    // [8] kn kt gn gt mu dt lx ly
+                           ffi::ResultBuffer<ffi::F64> force,       // [n_mobile, 2]
+                           ffi::ResultBuffer<ffi::F64> torque,      // [n_mobile]
+                           ffi::ResultBuffer<ffi::F64> spring_out,  // [2, K]
+                           int64_t periodic_y, int64_t update_spring) {
+  const int64_t n = spin.element_count();
+  const int64_t k_total = pair_i.element_count();
+  const int64_t n_mobile = radius.element_count();
+  if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
+  const double* s = scalars.typed_data();
+  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7]};
+
+  const double* __restrict x = position.typed_data();
+  const double* __restrict v = velocity.typed_data();
+  const double* __restrict w = spin.typed_data();
+  const int32_t* __restrict pi = pair_i.typed_data();
+  const int32_t* __restrict pj = pair_j.typed_data();
+  const double* __restrict rad_i = radius_i.typed_data();
+  const double* __restrict rad_j = radius_j.typed_data();
+  const double* __restrict meff = m_eff.typed_data();
+  const double* __restrict red = reduced.typed_data();
+  const double* __restrict spring_in = spring.typed_data();
+  double* __restrict f = force->typed_data();
+  double* __restrict tq = torque->typed_data();
+  double* __restrict sp = spring_out->typed_data();
+
+  for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
+  for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
+
+  // 1. the law over all slots into per-slot results (no stores to particles: vectorizable)
+  static thread_local std::vector<double> scratch;
+  scratch.resize(3 * static_cast<size_t>(k_total));
+  double* __restrict pair_fx = scratch.data();
+  double* __restrict pair_fy = pair_fx + k_total;
+  double* __restrict pair_t = pair_fy + k_total;
+  auto loop = periodic_y ? (update_spring ? law_loop<true, true> : law_loop<true, false>)
+                         : (update_spring ? law_loop<false, true> : law_loop<false, false>);
+  loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
+       pair_t, n, k_total);
+  // 2. scatter with mode="drop": only mobile rows receive force and torque
+  for (int64_t k = 0; k < k_total; ++k) {
+    const int64_t si = pi[k], sj = pj[k];
+    if (si >= 0 && si < n_mobile) {
+      f[2 * si] += pair_fx[k];
+      f[2 * si + 1] += pair_fy[k];
+      tq[si] += pair_t[k];
+    }
+    if (sj >= 0 && sj < n_mobile) {
+      f[2 * sj] -= pair_fx[k];
+      f[2 * sj + 1] -= pair_fy[k];
+      tq[sj] += pair_t[k];
+    }
+  }
+  // torque_i = r_i t: summed per particle, times its radius once
+  const double* __restrict r = radius.typed_data();
+  for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
+  return ffi::Error::Success();
+}
+
+}  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(
+    JaxgranGrainForces, GrainForcesImpl,
+    ffi::Ffi::Bind()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::S32>>()
+        .Arg<ffi::Buffer<ffi::S32>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Ret<ffi::Buffer<ffi::F64>>()
+        .Ret<ffi::Buffer<ffi::F64>>()
+        .Ret<ffi::Buffer<ffi::F64>>()
+        .Attr<int64_t>("periodic_y")
+        .Attr<int64_t>("update_spring"));

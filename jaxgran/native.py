@@ -1,0 +1,160 @@
+"""The native CPU kernel: the grain-pair contact forces of a step as one compiled loop, called
+from JAX through XLA's FFI (`jaxgran/csrc/hertz_pairs.cc`).
+
+Why: XLA's CPU compiler splits the JAX contact law (`contact.hertz_history`) into about 20 loops
+over the pair slots, one per output and per square root or division, and each re-reads the
+gathered inputs; the roofline put the step at ~2.7 kB of memory traffic per particle-step
+against a ~0.5 kB minimum (benchmarks/RESULTS.md). The C++ loop reads each pair's inputs once
+and scatters its force into the particles as it goes, as LAMMPS's pair styles do.
+
+What stays in JAX: the law itself is `contact.hertz_history`, which the kernel mirrors line by
+line (the tests compare the two to rounding); gradients (`jax.grad` runs the JAX law's vjp,
+`forces.grain_forces`); every platform other than the CPU; float32 states; and every analysis
+that needs per-pair results (`forces.grain_pairs`).
+
+Build: the first use compiles the source with the C++ compiler (`$CXX`, else `c++`) against
+jaxlib's FFI headers, `-O3 -march=native`, into a cache directory (`$JAXGRAN_CACHE_DIR`, else
+`~/.cache/jaxgran`), keyed by the source, the flags, jaxlib's version and the CPU; later
+processes load the cached library (about 2 s the first time).
+
+`JAXGRAN_NATIVE` in the environment chooses:
+- `auto` (default): the kernel where it builds; where it does not, a warning that says why and
+  the JAX law;
+- `off`: the JAX law everywhere (for comparisons);
+- `require`: the kernel, or an error that says why it could not be built.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+ENVIRONMENT_VARIABLE = "JAXGRAN_NATIVE"
+MODES = ("auto", "off", "require")
+TARGET = "jaxgran_grain_forces"
+SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-std=c++17", "-shared", "-fPIC", "-w")
+
+
+class NativeBuildError(RuntimeError):
+    """The kernel could not be compiled or loaded (the message says why)."""
+
+
+def mode() -> str:
+    """`JAXGRAN_NATIVE`, checked: one of `MODES`."""
+    value = os.environ.get(ENVIRONMENT_VARIABLE, "auto").strip().lower() or "auto"
+    if value not in MODES:
+        raise ValueError(f"{ENVIRONMENT_VARIABLE} must be one of {', '.join(MODES)}, "
+                         f"got {value!r}")
+    return value
+
+
+def _cpu_signature() -> str:
+    """What `-march=native` depends on: the CPU's model and feature flags."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+        lines = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))]
+        return "\n".join(sorted(set(lines)))
+    except OSError:
+        import platform
+
+        return platform.processor() or platform.machine()
+
+
+def _cache_dir() -> Path:
+    env = os.environ.get("JAXGRAN_CACHE_DIR")
+    return Path(env) if env else Path.home() / ".cache" / "jaxgran"
+
+
+def build() -> Path:
+    """Compile the kernel if no cached build matches; return the shared library's path.
+
+    Raises `NativeBuildError` with the compiler's message when it cannot.
+    """
+    import jaxlib
+
+    compiler = shutil.which(os.environ.get("CXX", "c++"))
+    if compiler is None:
+        raise NativeBuildError(f"no C++ compiler found (tried $CXX, then c++) to build {SOURCE}")
+    key = hashlib.sha256()
+    for part in (SOURCE.read_bytes(), " ".join(FLAGS).encode(), jaxlib.__version__.encode(),
+                 _cpu_signature().encode(), compiler.encode()):
+        key.update(part)
+        key.update(b"\0")
+    target = _cache_dir() / f"hertz_pairs-{key.hexdigest()[:20]}.so"
+    if target.exists():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    # compile to a private name and rename: concurrent processes (pytest, Dask workers) never
+    # load a half-written library
+    fd, partial = tempfile.mkstemp(suffix=".so", dir=target.parent)
+    os.close(fd)
+    command = [compiler, *FLAGS, "-I", jax.ffi.include_dir(), str(SOURCE), "-o", partial]
+    try:
+        done = subprocess.run(command, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise NativeBuildError(f"compiling {SOURCE.name} failed ({' '.join(command)}):\n"
+                                   f"{done.stderr.strip()[-2000:]}")
+        os.replace(partial, target)
+    finally:
+        if os.path.exists(partial):
+            os.remove(partial)
+    return target
+
+
+@functools.lru_cache(maxsize=1)
+def _load() -> str | None:
+    """Build, load and register the kernel once per process. Returns None when it is in use,
+    else the reason it is not."""
+    if mode() == "off":
+        return f"{ENVIRONMENT_VARIABLE}=off"
+    try:
+        library = ctypes.cdll.LoadLibrary(str(build()))
+        jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(library.JaxgranGrainForces),
+                                    platform="cpu")
+    except (NativeBuildError, OSError, AttributeError) as error:
+        if mode() == "require":
+            raise NativeBuildError(f"{ENVIRONMENT_VARIABLE}=require: {error}") from error
+        warnings.warn(f"jaxgran's native CPU kernel is not in use, the JAX contact law runs "
+                      f"instead (slower, same results): {error}", RuntimeWarning, stacklevel=3)
+        return str(error)
+    return None
+
+
+def available() -> bool:
+    """Whether the kernel is built, loaded and enabled in this process."""
+    return _load() is None
+
+
+def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
+                 update_spring: bool):
+    """The kernel's `(force [n_mobile, 2], torque [n_mobile], spring [2, K])`, the same as
+    `forces.grain_forces`'s JAX path (float64 only; call only where `available()`)."""
+    f64 = jnp.float64
+    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
+        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
+        system.ly)])
+    n_mobile = system.n_mobile
+    out_types = (
+        jax.ShapeDtypeStruct((n_mobile, 2), f64),
+        jax.ShapeDtypeStruct((n_mobile,), f64),
+        jax.ShapeDtypeStruct(spring.shape, f64),
+    )
+    call = jax.ffi.ffi_call(TARGET, out_types, vmap_method="sequential")
+    return call(
+        position, velocity, spin, spring, lists.pair_i.astype(jnp.int32),
+        lists.pair_j.astype(jnp.int32), lists.radius_i, lists.radius_j,
+        lists.m_eff, lists.reduced_radius, system.radius[:n_mobile].astype(f64), scalars,
+        periodic_y=np.int64(bool(system.periodic_y)), update_spring=np.int64(bool(update_spring)),
+    )
