@@ -28,7 +28,7 @@ namespace ffi = xla::ffi;
 namespace {
 
 struct Law {
-  double kn, kt, gamma_n, gamma_t, mu, dt, lx, ly;
+  double kn, kt, gamma_n, gamma_t, mu, dt, lx, ly, inv_lx, inv_ly;
 };
 
 // What the law gives for one pair: force on i, torque per radius, updated spring.
@@ -43,9 +43,11 @@ template <bool periodic_y, bool update_spring>
 inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double vry, double wi,
                         double wj, double ri, double rj, double meff, double reduced,
                         bool cand, double sx, double sy) {
-  // minimum image: x always, y for periodic_y boxes (round half to even, like jnp.round)
-  dx = dx - law.lx * std::nearbyint(dx / law.lx);
-  if constexpr (periodic_y) dy = dy - law.ly * std::nearbyint(dy / law.ly);
+  // minimum image: x always, y for periodic_y boxes (round half to even, like jnp.round;
+  // times 1/lx instead of / lx: the same integer unless |dx| is within an ulp of lx/2, which
+  // no candidate pair comes near)
+  dx = dx - law.lx * std::nearbyint(dx * law.inv_lx);
+  if constexpr (periodic_y) dy = dy - law.ly * std::nearbyint(dy * law.inv_ly);
 
   double rsq = dx * dx + dy * dy;
   const double radsum = ri + rj;
@@ -157,7 +159,7 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
   const int64_t n_mobile = radius.element_count();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const double* s = scalars.typed_data();
-  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7]};
+  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
 
   const double* __restrict x = position.typed_data();
   const double* __restrict v = velocity.typed_data();
@@ -176,7 +178,9 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
   for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
   for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
 
-  // 1. the law over all slots into per-slot results (no stores to particles: vectorizable)
+  // 1. the law over all slots into per-slot results (no stores to particles: vectorizable).
+  //    One thread: splitting this loop over XLA's pool was slower at 8k and, at 33k, no
+  //    faster than the whole step on one core (benchmarks/RESULTS.md).
   static thread_local std::vector<double> scratch;
   scratch.resize(3 * static_cast<size_t>(k_total));
   double* __restrict pair_fx = scratch.data();
@@ -186,7 +190,8 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
                          : (update_spring ? law_loop<false, true> : law_loop<false, false>);
   loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
        pair_t, n, k_total);
-  // 2. scatter with mode="drop": only mobile rows receive force and torque
+  // 2. scatter with mode="drop": only mobile rows receive force and torque. (Summing the
+  //    sorted i side in registers was slower: its branch is unpredictable.)
   for (int64_t k = 0; k < k_total; ++k) {
     const int64_t si = pi[k], sj = pj[k];
     if (si >= 0 && si < n_mobile) {

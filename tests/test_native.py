@@ -1,0 +1,155 @@
+"""The native CPU kernel (`jaxgran/native.py`, `jaxgran/csrc/hertz_pairs.cc`) against the JAX
+contact law it mirrors: same forces, torques and springs to rounding on states with sliding,
+sticking, wall and dumbbell contacts, in both box kinds and both spring modes; its gradient,
+its `vmap`, and the `JAXGRAN_NATIVE` switch."""
+
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran import forces, native
+
+FRICTIONAL = jg.ContactParams(mu=0.5)
+DT = 2e-6
+
+pytestmark = pytest.mark.skipif(os.environ.get(native.ENVIRONMENT_VARIABLE) == "off",
+                                reason="JAXGRAN_NATIVE=off")
+
+
+def test_kernel_is_in_use_where_a_compiler_exists():
+    # the suite must exercise the kernel wherever it can be built, not fall back silently
+    if shutil.which(os.environ.get("CXX", "c++")) is None:
+        pytest.skip("no C++ compiler on this machine")
+    assert native.available()
+
+
+@pytest.fixture(scope="module", params=["walls_intruder", "periodic_xy"])
+def crowded(request):
+    """A jammed lattice of disks and dumbbells with random velocities, 200 steps on: walls
+    (pushed 1.5e-4 m into the outer rows) and an intruder, or a box periodic in x and y."""
+    walls = request.param == "walls_intruder"
+    atoms = jg.lattice_atoms(lx=0.12, h=0.06, dumbbell_fraction=0.5, speed=1.0, seed=4,
+                             spacing=0.98, polydispersity=0.01, lobe_diameter=0.01,
+                             walls=walls, intruder=walls, intruder_diameter=0.02,
+                             intruder_velocity=0.5)
+    if walls:
+        position = atoms.position.copy()
+        wall = atoms.types == jg.systems.TYPE_WALL
+        position[wall, 1] -= 1.5e-4 * np.sign(position[wall, 1])
+        atoms = atoms.replace(position=position)
+    system, state, _ = jg.from_atoms(atoms, periodic_y=not walls, intruder_velocity=0.5)
+    state, lists, _, _ = jg.simulate(state, system, FRICTIONAL, DT, 200, sample_every=100)
+    return system, state, lists
+
+
+def _inputs(system, state, lists):
+    p = state.particles
+    return (p.position, p.velocity, p.spin, state.springs.grain, lists, system, FRICTIONAL, DT)
+
+
+@pytest.mark.parametrize("update_spring", [True, False])
+def test_matches_the_jax_law(crowded, update_spring):
+    system, state, lists = crowded
+    args = _inputs(system, state, lists)
+    got = jax.jit(forces.grain_forces, static_argnums=8)(*args, update_spring)
+    want = jax.jit(forces.jax_grain_forces, static_argnums=8)(*args, update_spring)
+
+    # the state covers every branch of the law: contacts that stick and that slide, contacts
+    # with walls (walls_intruder) and across the periodic edges
+    pairs = forces.grain_pairs(*args, update_spring)
+    fs = np.hypot(np.asarray(pairs.force_x), np.asarray(pairs.force_y))
+    touching = np.asarray(pairs.touching)
+    assert touching.sum() > 50
+    fn = np.abs(np.asarray(pairs.normal_force))
+    ft = np.sqrt(np.maximum(fs**2 - fn**2, 0.0))
+    sliding = touching & np.isclose(ft, 0.5 * fn, rtol=1e-6)
+    assert 0 < sliding.sum() < touching.sum()
+    i, j = np.asarray(lists.pair_i), np.asarray(lists.pair_j)
+    if system.n_walls:
+        assert np.any(touching & (i >= system.n_mobile))
+    else:
+        x = np.asarray(state.particles.position[:, 0])
+        crossing = np.abs(x[np.minimum(i, len(x) - 1)] - x[np.minimum(j, len(x) - 1)])
+        assert np.any(touching & (crossing > system.lx / 2))
+
+    for name, a, b in zip(["force", "torque", "spring"], got, want, strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape, name
+        # per-particle sums of pair terms in a different order: rounding of the largest term
+        scale = np.max(np.abs(b))
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * scale, err_msg=name)
+
+
+def test_gradient_is_the_jax_laws(crowded):
+    system, state, lists = crowded
+    weights = jax.random.normal(jax.random.key(0), (system.n_mobile, 2))
+
+    def loss(grain_forces, position, mu):
+        params = jg.ContactParams(mu=mu)
+        p = state.particles
+        force, torque, spring = grain_forces(position, p.velocity, p.spin, state.springs.grain,
+                                             lists, system, params, DT, True)
+        return jnp.sum(force * weights) + jnp.sum(torque) * 100.0 + jnp.sum(spring) * 1e6
+
+    position = state.particles.position
+    got = jax.grad(lambda x, m: loss(forces.grain_forces, x, m), (0, 1))(position, 0.5)
+    want = jax.grad(lambda x, m: loss(forces.jax_grain_forces, x, m), (0, 1))(position, 0.5)
+    for a, b in zip(got, want, strict=True):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12,
+                                   atol=1e-12 * float(np.max(np.abs(np.asarray(b)))))
+
+
+def test_vmap_matches_a_loop(crowded):
+    system, state, lists = crowded
+    p = state.particles
+    shifts = jnp.array([0.0, 0.01, -0.02])
+
+    def forces_at(shift):
+        return forces.grain_forces(p.position, p.velocity + shift, p.spin, state.springs.grain,
+                                   lists, system, FRICTIONAL, DT, True)
+
+    batched = jax.jit(jax.vmap(forces_at))(shifts)
+    one = jax.jit(forces_at)
+    for b, shift in enumerate(shifts):
+        for got, want in zip(batched, one(shift), strict=True):
+            np.testing.assert_array_equal(np.asarray(got[b]), np.asarray(want))
+
+
+def test_switch_values_and_build_errors(tmp_path, monkeypatch):
+    # `_load.__wrapped__` is the uncached loader: it registers nothing unless a build succeeds,
+    # so these checks leave the process's kernel as it was
+    load = native._load.__wrapped__
+    monkeypatch.setenv("JAXGRAN_NATIVE", "sometimes")
+    with pytest.raises(ValueError, match="JAXGRAN_NATIVE must be one of auto, off, require, "
+                                         "got 'sometimes'"):
+        load()
+
+    monkeypatch.setenv("JAXGRAN_NATIVE", "off")
+    assert load() == "JAXGRAN_NATIVE=off"
+
+    monkeypatch.setenv("CXX", "/nonexistent/c++")
+    monkeypatch.setenv("JAXGRAN_CACHE_DIR", str(tmp_path))
+    # auto without a compiler: the JAX law, with a warning that says why
+    monkeypatch.setenv("JAXGRAN_NATIVE", "auto")
+    with pytest.warns(RuntimeWarning, match="not in use.*no C.. compiler found"):
+        assert "no C++ compiler found" in load()
+    monkeypatch.setenv("JAXGRAN_NATIVE", "require")
+    with pytest.raises(native.NativeBuildError, match="require: no C.. compiler found"):
+        load()
+
+
+def test_a_failed_compilation_says_why(tmp_path, monkeypatch):
+    broken = tmp_path / "broken.cc"
+    broken.write_text("this is not C++\n")
+    monkeypatch.setattr(native, "SOURCE", broken)
+    monkeypatch.setenv("JAXGRAN_CACHE_DIR", str(tmp_path / "cache"))
+    if shutil.which(os.environ.get("CXX", "c++")) is None:
+        pytest.skip("no C++ compiler on this machine")
+    with pytest.raises(native.NativeBuildError, match="compiling broken.cc failed"):
+        native.build()
+    assert list((tmp_path / "cache").iterdir()) == []  # no half-written library left
