@@ -1,11 +1,14 @@
-"""The native CPU kernel: the grain-pair contact forces of a step as one compiled loop, called
-from JAX through XLA's FFI (`jaxgran/csrc/hertz_pairs.cc`).
+"""The native CPU kernels, called from JAX through XLA's FFI (`jaxgran/csrc/hertz_pairs.cc`):
+the grain-pair contact forces of a step as one compiled loop, and the grain half list at a
+rebuild from a cell list.
 
 Why: XLA's CPU compiler splits the JAX contact law (`contact.hertz_history`) into about 20 loops
 over the pair slots, one per output and per square root or division, and each re-reads the
 gathered inputs; the roofline put the step at ~2.7 kB of memory traffic per particle-step
 against a ~0.5 kB minimum (benchmarks/RESULTS.md). The C++ loop reads each pair's inputs once
-and scatters its force into the particles as it goes, as LAMMPS's pair styles do.
+and scatters its force into the particles as it goes, as LAMMPS's pair styles do. The rebuild
+was jax-md's `update` (57 ms of a 65 ms rebuild at N = 33 122), a quarter of a run once the
+forces were native; the cell list in C++ gives the same pair set.
 
 What stays in JAX: the law itself is `contact.hertz_history`, which the kernel mirrors line by
 line (the tests compare the two to rounding); gradients (`jax.grad` runs the JAX law's vjp,
@@ -43,6 +46,7 @@ import numpy as np
 ENVIRONMENT_VARIABLE = "JAXGRAN_NATIVE"
 MODES = ("auto", "off", "require")
 TARGET = "jaxgran_grain_forces"
+HALF_LIST_TARGET = "jaxgran_half_list"
 SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
 # -mprefer-vector-width=512: the law loop ran 1.2x faster in 512-bit vectors than in GCC's
 # default 256 on this project's AVX-512 CPU (a no-op where there is none); -w: jaxlib's FFI
@@ -138,6 +142,8 @@ def _load() -> str | None:
         library = ctypes.cdll.LoadLibrary(str(build()))
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(library.JaxgranGrainForces),
                                     platform="cpu")
+        jax.ffi.register_ffi_target(HALF_LIST_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranHalfList), platform="cpu")
     except (NativeBuildError, OSError, AttributeError) as error:
         if mode() == "require":
             raise NativeBuildError(f"{ENVIRONMENT_VARIABLE}=require: {error}") from error
@@ -173,3 +179,29 @@ def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
         lists.m_eff, lists.reduced_radius, system.radius[:n_mobile].astype(f64), scalars,
         periodic_y=np.int64(bool(system.periodic_y)), update_spring=np.int64(bool(update_spring)),
     )
+
+
+def half_list(position, system, skin, capacity: int):
+    """The grain half list at `position` `[N, 2]`: `(pair_i [capacity], pair_j [capacity],
+    count [])`, pairs `j < i` within `r_i + r_j + skin` in order of `i` (wall-wall and
+    same-dumbbell pairs excluded), `N` in empty slots; `count` is the number of pairs found, so
+    `count > capacity` means some did not fit. The pairs jax-md's list gives after
+    `neighbors._within_pair_cutoff` (float64 only; call only where `available()`).
+
+    The list is piecewise constant in the positions: no gradient flows through it.
+    """
+    f64 = jnp.float64
+    position = jax.lax.stop_gradient(position)
+    radius = jax.lax.stop_gradient(system.radius).astype(f64)
+    cell_size = 2.0 * jnp.max(radius) + skin
+    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
+        system.lx, system.ly, system.y_low, skin, cell_size)])
+    out_types = (
+        jax.ShapeDtypeStruct((capacity,), jnp.int32),
+        jax.ShapeDtypeStruct((capacity,), jnp.int32),
+        jax.ShapeDtypeStruct((), jnp.int32),
+    )
+    call = jax.ffi.ffi_call(HALF_LIST_TARGET, out_types, vmap_method="sequential")
+    return call(position, radius, jax.lax.stop_gradient(scalars),
+                n_disks=np.int64(system.n_disks), n_mobile=np.int64(system.n_mobile),
+                periodic_y=np.int64(bool(system.periodic_y)))

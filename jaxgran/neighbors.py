@@ -28,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax_md import partition
 
+from . import native
 from .state import Springs, State, System
 
 @jax.tree_util.register_dataclass
@@ -249,9 +250,9 @@ def _within_pair_cutoff(nbrs, position, system: System, skin):
     return (i < n) & (j < i) & (dx * dx + dy * dy < reach * reach)
 
 
-def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
-            pair_capacity) -> ContactLists:
-    position = state.particles.position
+def _compact(nbrs, position, system: System, skin, pair_capacity):
+    """jax-md's pairs within their own cutoff, in its order, in `pair_capacity` slots:
+    `(pair_i, pair_j, overflow)`."""
     # jax-md's OrderedSparse idx is (receiver, sender) with receiver < sender, in the order of
     # the senders (its rows); keep the pairs within their own cutoff, in that order, in a list
     # of `pair_capacity` slots: `pair_i` is sorted, padding (n) last (`forces.grain_forces`
@@ -264,7 +265,17 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
     else:
         pair_i = jnp.take(nbrs.idx[1].astype(jnp.int32), slot, mode="fill", fill_value=n)
         pair_j = jnp.take(nbrs.idx[0].astype(jnp.int32), slot, mode="fill", fill_value=n)
-    pair_overflow = jnp.sum(keep) > pair_capacity
+    return pair_i, pair_j, (jnp.sum(keep) > pair_capacity) | (nbrs.did_buffer_overflow != 0)
+
+
+def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
+            pair_capacity, pairs=None) -> ContactLists:
+    """The lists from jax-md's list `nbrs`, or from `pairs = (pair_i, pair_j, overflow)` built
+    otherwise (then `nbrs` is carried along unchanged)."""
+    position = state.particles.position
+    if pairs is None:
+        pairs = _compact(nbrs, position, system, skin, pair_capacity)
+    pair_i, pair_j, pair_overflow = pairs
     intruder_neighbors, intruder_overflow = _intruder_candidates(
         position, state.intruder.position, system, skin, intruder_capacity
     )
@@ -283,7 +294,7 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
         intruder_m_eff=intruder_m_eff,
         reference=position[: system.n_mobile],
         intruder_reference=state.intruder.position,
-        overflow=nbrs.did_buffer_overflow | intruder_overflow | pair_overflow,
+        overflow=intruder_overflow | pair_overflow,
         jaxmd=nbrs,
     )
 
@@ -291,12 +302,29 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
 def rebuild(lists: ContactLists, state: State, system: System, skin: float) -> ContactLists:
     """Rebuild the lists at the current positions with the same capacities (jittable).
 
-    Check `overflow` of the result: if set, some pair did not fit and the caller must
+    On the CPU in float64 the grain pairs come from the native cell list (`native.half_list`,
+    the same pair set; jax-md's list is then carried unchanged), elsewhere from jax-md's
+    `update`. Check `overflow` of the result: if set, some pair did not fit and the caller must
     `allocate` larger lists.
     """
-    nbrs = lists.jaxmd.update(_box_coordinates(state.particles.position, system))
-    return _finish(nbrs, state, system, skin, lists.intruder_neighbors.shape[0],
-                   lists.capacity)
+    position = state.particles.position
+    capacity = lists.capacity
+
+    def with_jaxmd(position, nbrs):
+        nbrs = nbrs.update(_box_coordinates(position, system))
+        return _compact(nbrs, position, system, skin, capacity), nbrs
+
+    def on_cpu(position, nbrs):
+        pair_i, pair_j, count = native.half_list(position, system, skin, capacity)
+        return (pair_i, pair_j, count > capacity), nbrs
+
+    if position.dtype == jnp.float64 and native.available():
+        pairs, nbrs = jax.lax.platform_dependent(position, lists.jaxmd, cpu=on_cpu,
+                                                 default=with_jaxmd)
+    else:
+        pairs, nbrs = with_jaxmd(position, lists.jaxmd)
+    return _finish(nbrs, state, system, skin, lists.intruder_neighbors.shape[0], capacity,
+                   pairs)
 
 
 def carry_springs(old: ContactLists, new: ContactLists, springs: Springs) -> Springs:

@@ -1,7 +1,8 @@
-"""The native CPU kernel (`jaxgran/native.py`, `jaxgran/csrc/hertz_pairs.cc`) against the JAX
-contact law it mirrors: same forces, torques and springs to rounding on states with sliding,
-sticking, wall and dumbbell contacts, in both box kinds and both spring modes; its gradient,
-its `vmap`, and the `JAXGRAN_NATIVE` switch."""
+"""The native CPU kernels (`jaxgran/native.py`, `jaxgran/csrc/hertz_pairs.cc`) against what
+they replace: the force kernel against the JAX contact law (same forces, torques and springs to
+rounding on states with sliding, sticking, wall and dumbbell contacts, in both box kinds and
+both spring modes; its gradient and its `vmap`), the cell-list rebuild against jax-md's list
+(the same pair set, overflow reported), and the `JAXGRAN_NATIVE` switch."""
 
 import os
 import shutil
@@ -13,6 +14,9 @@ import pytest
 
 import jaxgran as jg
 from jaxgran import forces, native
+from jaxgran import neighbors as nl
+from jaxgran.simulation import default_skin
+from jaxgran.state import replace
 
 FRICTIONAL = jg.ContactParams(mu=0.5)
 DT = 2e-6
@@ -118,6 +122,53 @@ def test_vmap_matches_a_loop(crowded):
     for b, shift in enumerate(shifts):
         for got, want in zip(batched, one(shift), strict=True):
             np.testing.assert_array_equal(np.asarray(got[b]), np.asarray(want))
+
+
+def _pairs(lists):
+    i, j = np.asarray(lists.pair_i), np.asarray(lists.pair_j)
+    real = np.asarray(lists.candidate)
+    return set(zip(i[real].tolist(), j[real].tolist(), strict=True))
+
+
+def test_rebuild_gives_jax_mds_pairs(crowded, monkeypatch):
+    system, state, _ = crowded
+    skin = default_skin(system)
+    lists = nl.allocate(state, system, skin)  # (simulate may have widened its skin)
+    # move every grain by up to the skin so that the rebuilt list differs from the old one
+    shift = jax.random.uniform(jax.random.key(1), (system.n_mobile, 2), minval=-skin,
+                               maxval=skin)
+    p = state.particles
+    moved = p.position.at[: system.n_mobile].add(shift)
+    state = replace(state, particles=replace(p, position=moved))
+    # two functions, so that the second is traced (and takes the jax-md path) anew
+    native_lists = jax.jit(lambda *a: nl.rebuild(*a, skin))(lists, state, system)
+    monkeypatch.setattr(native, "available", lambda: False)
+    jaxmd_lists = jax.jit(lambda *a: nl.rebuild(*a, skin))(lists, state, system)
+    # the native path carries jax-md's list unchanged; jax-md's own path updated it
+    np.testing.assert_array_equal(native_lists.jaxmd.idx, lists.jaxmd.idx)
+    assert not np.array_equal(jaxmd_lists.jaxmd.idx, lists.jaxmd.idx)
+
+    assert not bool(native_lists.overflow) and not bool(jaxmd_lists.overflow)
+    assert _pairs(native_lists) == _pairs(jaxmd_lists)
+    assert _pairs(native_lists) != _pairs(lists)
+    i = np.asarray(native_lists.pair_i)
+    assert np.all(np.diff(i) >= 0)  # sorted by i, padding (N) last
+    for name in ("radius_i", "m_eff", "reduced_radius"):
+        a, b = np.asarray(getattr(native_lists, name)), np.asarray(getattr(jaxmd_lists, name))
+        order_a = np.lexsort((np.asarray(native_lists.pair_j), i))
+        order_b = np.lexsort((np.asarray(jaxmd_lists.pair_j), np.asarray(jaxmd_lists.pair_i)))
+        np.testing.assert_array_equal(a[order_a], b[order_b])
+
+
+def test_rebuild_reports_overflow(crowded):
+    system, state, _ = crowded
+    skin = default_skin(system)
+    count = len(_pairs(nl.allocate(state, system, skin)))
+    small = nl.allocate(state, system, skin, pair_capacity=count // 2)
+    assert small.capacity < count
+    rebuilt = nl.rebuild(small, state, system, skin)
+    assert bool(rebuilt.overflow)
+    assert len(_pairs(rebuilt)) == small.capacity  # the first pairs, and no more
 
 
 def test_switch_values_and_build_errors(tmp_path, monkeypatch):

@@ -17,6 +17,8 @@
 //   torque_i  = r_i t, torque_j = r_j t, t = (del_y F_t,x - del_x F_t,y) / r
 // Force +F on i, -F on j; rows >= n_mobile (walls, padding) receive nothing.
 
+#include <algorithm>
+#include <climits>
 #include <cmath>
 #include <cstdint>
 #include <vector>
@@ -211,6 +213,102 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
   return ffi::Error::Success();
 }
 
+// ---------------------------------------------------------------------------------------
+// The grain half list at a rebuild (what neighbors.rebuild builds with jax-md on other
+// platforms): every pair (i, j), j < i, within its own cutoff r_i + r_j + skin, wall-wall and
+// same-dumbbell pairs excluded, in order of i, from a cell list with cells at least
+// 2 r_max + skin wide. Distances use the minimum image exactly as neighbors.minimum_image
+// does, so the pair set is the one jax-md's list gives after `_within_pair_cutoff`.
+
+ffi::Error HalfListImpl(ffi::Buffer<ffi::F64> position,  // [N, 2]
+                        ffi::Buffer<ffi::F64> radius,    // [N]
+                        ffi::Buffer<ffi::F64> scalars,   // [5] lx ly y_low skin cell_size
+                        ffi::ResultBuffer<ffi::S32> pair_i,  // [K], N where empty
+                        ffi::ResultBuffer<ffi::S32> pair_j,  // [K], N where empty
+                        ffi::ResultBuffer<ffi::S32> count,   // [] pairs found (may exceed K)
+                        int64_t n_disks, int64_t n_mobile, int64_t periodic_y) {
+  const int64_t n = radius.element_count();
+  const int64_t capacity = pair_i->element_count();
+  const double* s = scalars.typed_data();
+  const double lx = s[0], ly = s[1], y_low = s[2], skin = s[3], cell_size = s[4];
+  const double* x = position.typed_data();
+  const double* r = radius.typed_data();
+  int32_t* out_i = pair_i->typed_data();
+  int32_t* out_j = pair_j->typed_data();
+
+  // cells: nx x ny, at least cell_size wide; x periodic, y periodic or clamped (clamping keeps
+  // any two points closer than a cell in the same or adjacent cells)
+  const int64_t nx = std::max<int64_t>(1, static_cast<int64_t>(lx / cell_size));
+  const int64_t ny = std::max<int64_t>(1, static_cast<int64_t>(ly / cell_size));
+  std::vector<int64_t> cell_of(n), start(nx * ny + 1, 0), members(n);
+  for (int64_t p = 0; p < n; ++p) {
+    double bx = std::fmod(x[2 * p], lx);
+    if (bx < 0) bx += lx;
+    double by = x[2 * p + 1] - y_low;
+    if (periodic_y) {
+      by = std::fmod(by, ly);
+      if (by < 0) by += ly;
+    }
+    const int64_t cx = std::clamp<int64_t>(static_cast<int64_t>(bx / lx * nx), 0, nx - 1);
+    const int64_t cy = std::clamp<int64_t>(static_cast<int64_t>(by / ly * ny), 0, ny - 1);
+    cell_of[p] = cy * nx + cx;
+    ++start[cell_of[p] + 1];
+  }
+  for (int64_t c = 0; c < nx * ny; ++c) start[c + 1] += start[c];
+  {
+    std::vector<int64_t> fill(start.begin(), start.end() - 1);
+    for (int64_t p = 0; p < n; ++p) members[fill[cell_of[p]]++] = p;
+  }
+
+  auto excluded = [&](int64_t i, int64_t j) {
+    if (i >= n_mobile && j >= n_mobile) return true;  // wall-wall
+    const bool lobes = i >= n_disks && i < n_mobile && j >= n_disks && j < n_mobile;
+    return lobes && (i - n_disks) / 2 == (j - n_disks) / 2;  // one dumbbell
+  };
+
+  int64_t found = 0;
+  int64_t neighbors[9];
+  for (int64_t i = 0; i < n; ++i) {
+    const int64_t cx = cell_of[i] % nx, cy = cell_of[i] / nx;
+    int64_t n_cells = 0;
+    for (int64_t oy = -1; oy <= 1; ++oy) {
+      int64_t yy = cy + oy;
+      if (periodic_y) {
+        yy = (yy + ny) % ny;
+      } else if (yy < 0 || yy >= ny) {
+        continue;
+      }
+      for (int64_t ox = -1; ox <= 1; ++ox) {
+        const int64_t c = yy * nx + (cx + ox + nx) % nx;
+        bool seen = false;  // with fewer than 3 cells a side, offsets repeat cells
+        for (int64_t m = 0; m < n_cells; ++m) seen |= neighbors[m] == c;
+        if (!seen) neighbors[n_cells++] = c;
+      }
+    }
+    for (int64_t m = 0; m < n_cells; ++m) {
+      for (int64_t q = start[neighbors[m]]; q < start[neighbors[m] + 1]; ++q) {
+        const int64_t j = members[q];
+        if (j >= i || excluded(i, j)) continue;
+        double dx = x[2 * i] - x[2 * j];
+        double dy = x[2 * i + 1] - x[2 * j + 1];
+        dx = dx - lx * std::nearbyint(dx / lx);
+        if (periodic_y) dy = dy - ly * std::nearbyint(dy / ly);
+        const double reach = r[i] + r[j] + skin;
+        if (dx * dx + dy * dy < reach * reach) {
+          if (found < capacity) {
+            out_i[found] = static_cast<int32_t>(i);
+            out_j[found] = static_cast<int32_t>(j);
+          }
+          ++found;
+        }
+      }
+    }
+  }
+  for (int64_t k = found; k < capacity; ++k) out_i[k] = out_j[k] = static_cast<int32_t>(n);
+  *count->typed_data() = static_cast<int32_t>(std::min<int64_t>(found, INT32_MAX));
+  return ffi::Error::Success();
+}
+
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
@@ -233,3 +331,16 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Ret<ffi::Buffer<ffi::F64>>()
         .Attr<int64_t>("periodic_y")
         .Attr<int64_t>("update_spring"));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(
+    JaxgranHalfList, HalfListImpl,
+    ffi::Ffi::Bind()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Arg<ffi::Buffer<ffi::F64>>()
+        .Ret<ffi::Buffer<ffi::S32>>()
+        .Ret<ffi::Buffer<ffi::S32>>()
+        .Ret<ffi::Buffer<ffi::S32>>()
+        .Attr<int64_t>("n_disks")
+        .Attr<int64_t>("n_mobile")
+        .Attr<int64_t>("periodic_y"));
