@@ -6,6 +6,10 @@ pair and the equal and opposite force and the partner's torque are scattered to 
 particle. Measured against a full dense list (each pair in both rows, no scatter): about 2x
 fewer kernel evaluations, since the dense rows were padded to the most crowded row, for one
 scatter-add (see benchmarks/RESULTS.md).
+
+On the CPU in float64 `grain_forces` runs the same law as one C++ loop (`native.py`; the whole
+step 1.7-2.3x faster, benchmarks/RESULTS.md); `jax_grain_forces` is the JAX law, the reference
+and the gradient.
 """
 
 from __future__ import annotations

@@ -16,6 +16,10 @@ Design (issue 2's traps):
   rebuild overflowed, is redone from its saved start (`simulation.py`).
 - *Springs belong to pairs.* `carry_springs` moves each spring to the slot of the same pair in
   the new lists.
+- *Native rebuild on the CPU.* jax-md's `update` took 57 of the 65 ms of a rebuild at
+  N = 33 122; `rebuild` on the CPU (float64) builds the same pair set with the C++ cell list of
+  `native.half_list` (8 ms) and carries jax-md's list unchanged; `allocate` and every other
+  platform use jax-md.
 """
 
 from __future__ import annotations

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from jaxgran import forces, native
+from jaxgran import forces, integrate, native
 from jaxgran import neighbors as nl
 from jaxgran.simulation import default_skin
 from jaxgran.state import replace
@@ -169,6 +169,22 @@ def test_rebuild_reports_overflow(crowded):
     rebuilt = nl.rebuild(small, state, system, skin)
     assert bool(rebuilt.overflow)
     assert len(_pairs(rebuilt)) == small.capacity  # the first pairs, and no more
+
+
+def test_other_platforms_lower_the_jax_law(crowded):
+    # lowered for CUDA (no GPU needed to lower), the step and the rebuild hold no native call;
+    # for the CPU they do
+    system, state, lists = crowded
+    skin = default_skin(system)
+    native_targets = (native.TARGET, native.HALF_LIST_TARGET)
+    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in native_targets]
+    step = jax.jit(lambda s, lst: integrate.step(s, system, lst, FRICTIONAL, DT))
+    rebuild = jax.jit(lambda s, lst: nl.rebuild(lst, s, system, skin))
+    for function, target in ((step, native.TARGET), (rebuild, native.HALF_LIST_TARGET)):
+        for platform, expected in (("cpu", True), ("cuda", False)):
+            exported = jax.export.export(function, platforms=(platform,),
+                                         disabled_checks=allow)(state, lists)
+            assert (target in exported.mlir_module()) == expected, (target, platform)
 
 
 def test_switch_values_and_build_errors(tmp_path, monkeypatch):
