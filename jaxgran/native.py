@@ -51,6 +51,9 @@ SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
 # -mprefer-vector-width=512: the law loop ran 1.2x faster in 512-bit vectors than in GCC's
 # default 256 on this project's AVX-512 CPU (a no-op where there is none); -w: jaxlib's FFI
 # headers warn under GCC 12
+#: how the calls batch under jax.vmap: the kernels take leading batch dimensions and loop over
+#: the members themselves
+VMAP_METHOD = "broadcast_all"
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-std=c++17",
          "-shared", "-fPIC", "-w")
 
@@ -172,7 +175,7 @@ def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
         jax.ShapeDtypeStruct((n_mobile,), f64),
         jax.ShapeDtypeStruct(spring.shape, f64),
     )
-    call = jax.ffi.ffi_call(TARGET, out_types, vmap_method="sequential")
+    call = jax.ffi.ffi_call(TARGET, out_types, vmap_method=VMAP_METHOD)
     return call(
         position, velocity, spin, spring, lists.pair_i.astype(jnp.int32),
         lists.pair_j.astype(jnp.int32), lists.radius_i, lists.radius_j,
@@ -201,7 +204,7 @@ def half_list(position, system, skin, capacity: int):
         jax.ShapeDtypeStruct((capacity,), jnp.int32),
         jax.ShapeDtypeStruct((), jnp.int32),
     )
-    call = jax.ffi.ffi_call(HALF_LIST_TARGET, out_types, vmap_method="sequential")
+    call = jax.ffi.ffi_call(HALF_LIST_TARGET, out_types, vmap_method=VMAP_METHOD)
     return call(position, radius, jax.lax.stop_gradient(scalars),
                 n_disks=np.int64(system.n_disks), n_mobile=np.int64(system.n_mobile),
                 periodic_y=np.int64(bool(system.periodic_y)))

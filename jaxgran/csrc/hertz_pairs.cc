@@ -140,42 +140,29 @@ void law_loop(const Law& law, const double* __restrict x, const double* __restri
   }
 }
 
-ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
-                           ffi::Buffer<ffi::F64> velocity,   // [N, 2]
-                           ffi::Buffer<ffi::F64> spin,       // [N]
-                           ffi::Buffer<ffi::F64> spring,     // [2, K]
-                           ffi::Buffer<ffi::S32> pair_i,     // [K]
-                           ffi::Buffer<ffi::S32> pair_j,     // [K]
-                           ffi::Buffer<ffi::F64> radius_i,   // [K]
-                           ffi::Buffer<ffi::F64> radius_j,   // [K]
-                           ffi::Buffer<ffi::F64> m_eff,      // [K]
-                           ffi::Buffer<ffi::F64> reduced,    // [K]
-                           ffi::Buffer<ffi::F64> radius,     // [n_mobile]
-                           ffi::Buffer<ffi::F64> scalars,    // [8] kn kt gn gt mu dt lx ly
-                           ffi::ResultBuffer<ffi::F64> force,       // [n_mobile, 2]
-                           ffi::ResultBuffer<ffi::F64> torque,      // [n_mobile]
-                           ffi::ResultBuffer<ffi::F64> spring_out,  // [2, K]
-                           int64_t periodic_y, int64_t update_spring) {
-  const int64_t n = spin.element_count();
-  const int64_t k_total = pair_i.element_count();
-  const int64_t n_mobile = radius.element_count();
-  if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
-  const double* s = scalars.typed_data();
+// The forces of one member (see GrainForcesImpl for the layouts).
+void grain_forces_one(const double* position, const double* velocity, const double* spin,
+                      const double* spring, const int32_t* pair_i, const int32_t* pair_j,
+                      const double* radius_i, const double* radius_j, const double* m_eff,
+                      const double* reduced, const double* radius, const double* scalars,
+                      double* force, double* torque, double* spring_out, int64_t n,
+                      int64_t k_total, int64_t n_mobile, bool periodic_y, bool update_spring) {
+  const double* s = scalars;
   const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
 
-  const double* __restrict x = position.typed_data();
-  const double* __restrict v = velocity.typed_data();
-  const double* __restrict w = spin.typed_data();
-  const int32_t* __restrict pi = pair_i.typed_data();
-  const int32_t* __restrict pj = pair_j.typed_data();
-  const double* __restrict rad_i = radius_i.typed_data();
-  const double* __restrict rad_j = radius_j.typed_data();
-  const double* __restrict meff = m_eff.typed_data();
-  const double* __restrict red = reduced.typed_data();
-  const double* __restrict spring_in = spring.typed_data();
-  double* __restrict f = force->typed_data();
-  double* __restrict tq = torque->typed_data();
-  double* __restrict sp = spring_out->typed_data();
+  const double* __restrict x = position;
+  const double* __restrict v = velocity;
+  const double* __restrict w = spin;
+  const int32_t* __restrict pi = pair_i;
+  const int32_t* __restrict pj = pair_j;
+  const double* __restrict rad_i = radius_i;
+  const double* __restrict rad_j = radius_j;
+  const double* __restrict meff = m_eff;
+  const double* __restrict red = reduced;
+  const double* __restrict spring_in = spring;
+  double* __restrict f = force;
+  double* __restrict tq = torque;
+  double* __restrict sp = spring_out;
 
   for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
   for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
@@ -208,8 +195,45 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
     }
   }
   // torque_i = r_i t: summed per particle, times its radius once
-  const double* __restrict r = radius.typed_data();
+  const double* __restrict r = radius;
   for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
+}
+
+ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
+                           ffi::Buffer<ffi::F64> velocity,   // [N, 2]
+                           ffi::Buffer<ffi::F64> spin,       // [N]
+                           ffi::Buffer<ffi::F64> spring,     // [2, K]
+                           ffi::Buffer<ffi::S32> pair_i,     // [K]
+                           ffi::Buffer<ffi::S32> pair_j,     // [K]
+                           ffi::Buffer<ffi::F64> radius_i,   // [K]
+                           ffi::Buffer<ffi::F64> radius_j,   // [K]
+                           ffi::Buffer<ffi::F64> m_eff,      // [K]
+                           ffi::Buffer<ffi::F64> reduced,    // [K]
+                           ffi::Buffer<ffi::F64> radius,     // [n_mobile]
+                           ffi::Buffer<ffi::F64> scalars,    // [8] kn kt gn gt mu dt lx ly
+                           ffi::ResultBuffer<ffi::F64> force,       // [n_mobile, 2]
+                           ffi::ResultBuffer<ffi::F64> torque,      // [n_mobile]
+                           ffi::ResultBuffer<ffi::F64> spring_out,  // [2, K]
+                           int64_t periodic_y, int64_t update_spring) {
+  // one member, or a batch under jax.vmap (vmap_method="broadcast_all": every operand gets
+  // the same leading batch dimensions)
+  const int64_t n = spin.dimensions().back();
+  const int64_t k_total = pair_i.dimensions().back();
+  const int64_t n_mobile = radius.dimensions().back();
+  if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
+  const int64_t batch = spin.element_count() / n;
+  for (int64_t b = 0; b < batch; ++b) {
+    grain_forces_one(position.typed_data() + b * 2 * n, velocity.typed_data() + b * 2 * n,
+                     spin.typed_data() + b * n, spring.typed_data() + b * 2 * k_total,
+                     pair_i.typed_data() + b * k_total, pair_j.typed_data() + b * k_total,
+                     radius_i.typed_data() + b * k_total, radius_j.typed_data() + b * k_total,
+                     m_eff.typed_data() + b * k_total, reduced.typed_data() + b * k_total,
+                     radius.typed_data() + b * n_mobile, scalars.typed_data() + b * 8,
+                     force->typed_data() + b * 2 * n_mobile,
+                     torque->typed_data() + b * n_mobile,
+                     spring_out->typed_data() + b * 2 * k_total, n, k_total, n_mobile,
+                     periodic_y != 0, update_spring != 0);
+  }
   return ffi::Error::Success();
 }
 
@@ -220,21 +244,16 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
 // 2 r_max + skin wide. Distances use the minimum image exactly as neighbors.minimum_image
 // does, so the pair set is the one jax-md's list gives after `_within_pair_cutoff`.
 
-ffi::Error HalfListImpl(ffi::Buffer<ffi::F64> position,  // [N, 2]
-                        ffi::Buffer<ffi::F64> radius,    // [N]
-                        ffi::Buffer<ffi::F64> scalars,   // [5] lx ly y_low skin cell_size
-                        ffi::ResultBuffer<ffi::S32> pair_i,  // [K], N where empty
-                        ffi::ResultBuffer<ffi::S32> pair_j,  // [K], N where empty
-                        ffi::ResultBuffer<ffi::S32> count,   // [] pairs found (may exceed K)
-                        int64_t n_disks, int64_t n_mobile, int64_t periodic_y) {
-  const int64_t n = radius.element_count();
-  const int64_t capacity = pair_i->element_count();
-  const double* s = scalars.typed_data();
+// The half list of one member (see HalfListImpl for the layouts).
+void half_list_one(const double* position, const double* radius, const double* scalars,
+                   int32_t* pair_i, int32_t* pair_j, int32_t* count, int64_t n,
+                   int64_t capacity, int64_t n_disks, int64_t n_mobile, bool periodic_y) {
+  const double* s = scalars;
   const double lx = s[0], ly = s[1], y_low = s[2], skin = s[3], cell_size = s[4];
-  const double* x = position.typed_data();
-  const double* r = radius.typed_data();
-  int32_t* out_i = pair_i->typed_data();
-  int32_t* out_j = pair_j->typed_data();
+  const double* x = position;
+  const double* r = radius;
+  int32_t* out_i = pair_i;
+  int32_t* out_j = pair_j;
 
   // cells: nx x ny, at least cell_size wide; x periodic, y periodic or clamped (clamping keeps
   // any two points closer than a cell in the same or adjacent cells)
@@ -305,7 +324,26 @@ ffi::Error HalfListImpl(ffi::Buffer<ffi::F64> position,  // [N, 2]
     }
   }
   for (int64_t k = found; k < capacity; ++k) out_i[k] = out_j[k] = static_cast<int32_t>(n);
-  *count->typed_data() = static_cast<int32_t>(std::min<int64_t>(found, INT32_MAX));
+  *count = static_cast<int32_t>(std::min<int64_t>(found, INT32_MAX));
+}
+
+ffi::Error HalfListImpl(ffi::Buffer<ffi::F64> position,  // [N, 2]
+                        ffi::Buffer<ffi::F64> radius,    // [N]
+                        ffi::Buffer<ffi::F64> scalars,   // [5] lx ly y_low skin cell_size
+                        ffi::ResultBuffer<ffi::S32> pair_i,  // [K], N where empty
+                        ffi::ResultBuffer<ffi::S32> pair_j,  // [K], N where empty
+                        ffi::ResultBuffer<ffi::S32> count,   // [] pairs found (may exceed K)
+                        int64_t n_disks, int64_t n_mobile, int64_t periodic_y) {
+  // one member, or a batch under jax.vmap (vmap_method="broadcast_all")
+  const int64_t n = radius.dimensions().back();
+  const int64_t capacity = pair_i->dimensions().back();
+  const int64_t batch = n > 0 ? radius.element_count() / n : 0;
+  for (int64_t b = 0; b < batch; ++b) {
+    half_list_one(position.typed_data() + b * 2 * n, radius.typed_data() + b * n,
+                  scalars.typed_data() + b * 5, pair_i->typed_data() + b * capacity,
+                  pair_j->typed_data() + b * capacity, count->typed_data() + b, n, capacity,
+                  n_disks, n_mobile, periodic_y != 0);
+  }
   return ffi::Error::Success();
 }
 
