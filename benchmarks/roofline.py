@@ -22,6 +22,10 @@ N = 2 000 and 8 000, grown if missing, and 32 000 if `bench_engine.py --dense` h
   and flops rates it implies, and the fraction of each limit.
 
 Writes `benchmarks/results/roofline_<date>.json` and prints a markdown table.
+
+This is the roofline of the JAX path (`JAXGRAN_NATIVE=off` unless set otherwise): XLA's
+`cost_analysis` does not see inside the native kernels' custom calls, so with them it would
+count only the rest of the step. The native kernels' timings are in `native_ab.py`.
 """
 
 from __future__ import annotations
@@ -38,6 +42,8 @@ import numpy as np
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
+# the JAX path: XLA cannot count the bytes and flops of a custom call
+os.environ.setdefault("JAXGRAN_NATIVE", "off")
 for p in (ROOT, HERE):
     if p not in sys.path:
         sys.path.insert(0, p)
