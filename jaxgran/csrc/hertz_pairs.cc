@@ -1,5 +1,7 @@
-// The grain-pair contact forces of one step in one pass over the half list, for XLA's CPU
-// backend (an XLA FFI custom call; Python side in jaxgran/native.py, which compiles this file).
+// jaxgran's native CPU kernels, XLA FFI custom calls (Python side in jaxgran/native.py, which
+// compiles this file): the grain-pair contact forces of one step in one pass over the half
+// list (`JaxgranGrainForces`), and the half list itself at a rebuild (`JaxgranHalfList`,
+// further down). Both take leading batch dimensions (jax.vmap, "broadcast_all").
 //
 // The same law as jaxgran/contact.py (`hertz_history`, LAMMPS `gran/hertz/history`,
 // dampflag = 1), written once more as one loop because XLA's CPU compiler splits the JAX law
