@@ -8,7 +8,7 @@ fewer kernel evaluations, since the dense rows were padded to the most crowded r
 scatter-add (see benchmarks/RESULTS.md).
 
 On the CPU in float64 `grain_forces` runs the same law as one C++ loop (`native.py`; the whole
-step 1.7-2.3x faster, benchmarks/RESULTS.md); `jax_grain_forces` is the JAX law, the reference
+step 1.8-3.4x faster, benchmarks/RESULTS.md); `jax_grain_forces` is the JAX law, the reference
 and the gradient.
 """
 
