@@ -48,12 +48,12 @@ MODES = ("auto", "off", "require")
 TARGET = "jaxgran_grain_forces"
 HALF_LIST_TARGET = "jaxgran_half_list"
 SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
-# -mprefer-vector-width=512: the law loop ran 1.2x faster in 512-bit vectors than in GCC's
-# default 256 on this project's AVX-512 CPU (a no-op where there is none); -w: jaxlib's FFI
-# headers warn under GCC 12
 #: how the calls batch under jax.vmap: the kernels take leading batch dimensions and loop over
 #: the members themselves
 VMAP_METHOD = "broadcast_all"
+# -mprefer-vector-width=512: the law loop ran 1.2x faster in 512-bit vectors than in GCC's
+# default 256 on this project's AVX-512 CPU (a no-op where there is none); -w: jaxlib's FFI
+# headers warn under GCC 12
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-std=c++17",
          "-shared", "-fPIC", "-w")
 

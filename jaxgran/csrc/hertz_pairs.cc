@@ -143,28 +143,18 @@ void law_loop(const Law& law, const double* __restrict x, const double* __restri
 }
 
 // The forces of one member (see GrainForcesImpl for the layouts).
-void grain_forces_one(const double* position, const double* velocity, const double* spin,
-                      const double* spring, const int32_t* pair_i, const int32_t* pair_j,
-                      const double* radius_i, const double* radius_j, const double* m_eff,
-                      const double* reduced, const double* radius, const double* scalars,
-                      double* force, double* torque, double* spring_out, int64_t n,
-                      int64_t k_total, int64_t n_mobile, bool periodic_y, bool update_spring) {
-  const double* s = scalars;
+void grain_forces_one(const double* __restrict x, const double* __restrict v,
+                      const double* __restrict w, const double* __restrict spring_in,
+                      const int32_t* __restrict pi, const int32_t* __restrict pj,
+                      const double* __restrict rad_i, const double* __restrict rad_j,
+                      const double* __restrict meff, const double* __restrict red,
+                      const double* __restrict r, const double* __restrict s,
+                      double* __restrict f, double* __restrict tq, double* __restrict sp,
+                      int64_t n, int64_t k_total, int64_t n_mobile, bool periodic_y,
+                      bool update_spring) {
+  // x, v [N, 2], w [N], spring_in [2, K], pair slots [K], r (radii) [n_mobile], s (scalars)
+  // [8]; out: f [n_mobile, 2], tq [n_mobile], sp [2, K]
   const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
-
-  const double* __restrict x = position;
-  const double* __restrict v = velocity;
-  const double* __restrict w = spin;
-  const int32_t* __restrict pi = pair_i;
-  const int32_t* __restrict pj = pair_j;
-  const double* __restrict rad_i = radius_i;
-  const double* __restrict rad_j = radius_j;
-  const double* __restrict meff = m_eff;
-  const double* __restrict red = reduced;
-  const double* __restrict spring_in = spring;
-  double* __restrict f = force;
-  double* __restrict tq = torque;
-  double* __restrict sp = spring_out;
 
   for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
   for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
@@ -197,7 +187,6 @@ void grain_forces_one(const double* position, const double* velocity, const doub
     }
   }
   // torque_i = r_i t: summed per particle, times its radius once
-  const double* __restrict r = radius;
   for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
 }
 
@@ -247,15 +236,11 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
 // does, so the pair set is the one jax-md's list gives after `_within_pair_cutoff`.
 
 // The half list of one member (see HalfListImpl for the layouts).
-void half_list_one(const double* position, const double* radius, const double* scalars,
-                   int32_t* pair_i, int32_t* pair_j, int32_t* count, int64_t n,
-                   int64_t capacity, int64_t n_disks, int64_t n_mobile, bool periodic_y) {
-  const double* s = scalars;
+void half_list_one(const double* x, const double* r, const double* s, int32_t* out_i,
+                   int32_t* out_j, int32_t* count, int64_t n, int64_t capacity,
+                   int64_t n_disks, int64_t n_mobile, bool periodic_y) {
+  // x [N, 2], r (radii) [N], s (scalars) [5]; out: out_i, out_j [capacity], count []
   const double lx = s[0], ly = s[1], y_low = s[2], skin = s[3], cell_size = s[4];
-  const double* x = position;
-  const double* r = radius;
-  int32_t* out_i = pair_i;
-  int32_t* out_j = pair_j;
 
   // cells: nx x ny, at least cell_size wide; x periodic, y periodic or clamped (clamping keeps
   // any two points closer than a cell in the same or adjacent cells)
