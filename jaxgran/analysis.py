@@ -12,6 +12,8 @@ Per sample (inside the jitted chunk, every `run.sample_every` steps, with the ot
   (`angular.angular_distribution`, Fig. 6),
 - `contacts_a`, `contacts_b`, `intruder_a`, `intruder_b`: the dumbbell contact types of Fig. 3
   (`contacts.classify_dumbbell_contacts`),
+- `wall_top`, `wall_bottom`: the normal force the grains exert on each wall per unit length
+  of wall (N/m, positive when they push the wall outward; `wall_forces`),
 - `max_overlap` for the run's guard.
 
 Per frame (every `analysis.fields_every` steps, between chunks, `frame_fields`): the
@@ -48,7 +50,7 @@ __all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "field_sp
 #: per-sample keys of the analyses (beyond `timeseries.csv`'s columns), kept in `samples.npz`
 SAMPLE_KEYS = ("step", "intruder_stress", "profile_sum", "profile_count", "grain_stress_mean",
                "angle_count", "angle_force", "contacts_a", "contacts_b", "intruder_a",
-               "intruder_b")
+               "intruder_b", "wall_top", "wall_bottom")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -104,6 +106,35 @@ def _grain_mask(system):
     return jnp.arange(system.n_particles) < system.n_mobile
 
 
+def wall_forces(contacts, position, system) -> dict:
+    """Normal force of the grains on each wall per unit length of wall. Jittable.
+
+    The force on a wall disk from a grain is minus the grain's pair force (`contacts.force`
+    is on `i` from `j`). The walls' rows are the last `n_walls`; a wall disk above the mean
+    height of the wall disks belongs to the top wall. The outward normal is `+y` at the top, `-y` at the
+    bottom, so a compressed packing gives positive values on both walls.
+
+    **Arguments:** `contacts` (`Contacts` of the state), `position` `[N, 2]`, `system`.
+
+    **Returns:** dict of scalars `wall_top`, `wall_bottom` (N/m; 0 without walls).
+    """
+    i, j = contacts.pair_i, contacts.pair_j
+    n = system.n_particles
+    wall_y = position[:, 1]
+    is_wall_i = (i >= system.n_mobile) & (i < n)
+    is_wall_j = (j >= system.n_mobile) & (j < n)
+    # force on the wall side of each pair (walls never pair with walls)
+    on_wall_y = jnp.where(is_wall_j, -contacts.force[:, 1],
+                          jnp.where(is_wall_i, contacts.force[:, 1], 0.0))
+    wall_row = jnp.where(is_wall_j, j, i)
+    middle = jnp.mean(wall_y[system.n_mobile:]) if system.n_walls else 0.0
+    top = jnp.take(wall_y, wall_row, mode="clip") > middle
+    touching = contacts.touching & (is_wall_i | is_wall_j)
+    top_force = jnp.sum(jnp.where(touching & top, on_wall_y, 0.0))
+    bottom_force = jnp.sum(jnp.where(touching & ~top, -on_wall_y, 0.0))
+    return dict(wall_top=top_force / system.lx, wall_bottom=bottom_force / system.lx)
+
+
 def sample_analyses(state, system, lists, params, dt, analysis: AnalysisSpec) -> dict:
     """Everything `observer` samples, at one state. Jittable (`analysis` static)."""
     c = sampled_contacts(state, system, lists, params, dt)
@@ -119,7 +150,8 @@ def sample_analyses(state, system, lists, params, dt, analysis: AnalysisSpec) ->
     return dict(intruder_stress=pressure_like(tensors["intruder"]),
                 profile_sum=profile["sum"], profile_count=profile["count"],
                 grain_stress_mean=profile["mean"], angle_count=angles["count"],
-                angle_force=angles["force_per_arc"], **classify_dumbbell_contacts(c, system))
+                angle_force=angles["force_per_arc"], **classify_dumbbell_contacts(c, system),
+                **wall_forces(c, state.particles.position, system))
 
 
 @functools.cache

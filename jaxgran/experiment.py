@@ -19,8 +19,10 @@ worst cut the last one short, and `resume` cuts both back to its checkpoint):
   `travel`, `steps`, `n_grains`, `wall_time_s`, `particle_steps_per_s`, `code_version`,
   `seed`, ...;
 - `timeseries.csv`: `step, t, x_intruder, drag, n_contacts, intruder_fx, intruder_fy,
-  intruder_stress, max_overlap` (one row per sample, instantaneous values after that step;
-  `max_overlap` is the largest overlap over the smaller radius of any pair);
+  intruder_stress, max_overlap, wall_top, wall_bottom` (one row per sample, instantaneous
+  values after that step; `max_overlap` is the largest overlap over the smaller radius of any
+  pair; `wall_top`, `wall_bottom` the normal force of the grains on each wall per metre of
+  wall, N/m, positive outward);
 - `drag.png`: drag against intruder travel;
 - `samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`: intruder stress, the
   binned stress ahead, angular counts and forces, dumbbell contact types);
@@ -64,7 +66,7 @@ from .systems import from_atoms, to_atoms
 from .trajectory import TrajectoryWriter, frame_from_state
 
 COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
-           "intruder_stress", "max_overlap")
+           "intruder_stress", "max_overlap", "wall_top", "wall_bottom")
 #: files of the analyses (`write_analyses`, `save_network`)
 ANALYSIS_FILES = ("samples.npz", "analysis.json", "fields.npz", "snapshot.npz", "final.data")
 FIGURES = ("stress_profile.png", "stress_pdf.png", "angular.png", "contact_types.png",
@@ -195,7 +197,8 @@ def _rows(samples: dict) -> list[str]:
     n = len(samples.get("step", []))
     if n == 0:
         return []
-    cols = [np.asarray(samples[c]) for c in COLUMNS]
+    # a column an older run's file lacks (resumed with a newer jaxgran) is written as nan
+    cols = [np.asarray(samples[c]) if c in samples else np.full(n, np.nan) for c in COLUMNS]
     return [",".join(repr(int(c[k])) if c.dtype.kind in "iu" else repr(float(c[k]))
                      for c in cols) for k in range(n)]
 
@@ -405,6 +408,8 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
     keep = averaged(config, samples)
     drag = np.asarray(samples.get("drag", []))[keep]
     contacts = np.asarray(samples.get("n_contacts", []))[keep]
+    walls = {f"{k}_mean": float(np.mean(np.asarray(samples[k])[keep])) if len(drag)
+             else float("nan") for k in ("wall_top", "wall_bottom") if k in samples}
     done = int(samples["step"][-1]) if len(x) else 0
     return dict(
         drag_mean=float(drag.mean()) if len(drag) else float("nan"),
@@ -422,6 +427,7 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
         particle_steps_per_s=n_grains * done / wall_time_s if wall_time_s > 0 else 0.0,
         seed=config["system"]["seed"],
         code_version=_version(),
+        **walls,
         **extra,
     )
 

@@ -278,3 +278,59 @@ def test_fused_analyses_equal_their_pieces(sampled):
         assert scale > 0
         np.testing.assert_allclose(selected[key], np.asarray(value), rtol=0,
                                    atol=1e-11 * scale, err_msg=key)
+
+
+# --------------------------------------------------------------------------------------------
+# the grains' normal force on the walls
+
+
+@pytest.mark.parametrize("wall", ["top", "bottom"])
+def test_wall_force_of_one_pressed_disk_is_hertz(wall):
+    """One disk at rest pressed into one wall disk by a known overlap: the wall's normal force
+    per metre is the Hertz force `sqrt(xi r_i r_j / (r_i + r_j)) k_n xi` over the box length,
+    on that wall only."""
+    from jaxgran.contact import ContactParams
+    from jaxgran.lammps_data import AtomData
+    from jaxgran.simulation import prepare
+    from jaxgran.systems import from_atoms
+
+    lx, h, r_wall, r_disk, xi = 0.1, 0.05, 0.005, 0.0055, 2e-5
+    wall_x = -0.5 * lx + (np.arange(10) + 0.5) * lx / 10
+    sign = 1.0 if wall == "top" else -1.0
+    disk_y = sign * (h - (r_wall + r_disk - xi))
+    position = np.concatenate([[[wall_x[4], disk_y]],
+                               np.stack([wall_x, np.full(10, h)], -1),
+                               np.stack([wall_x, np.full(10, -h)], -1)])
+    n = len(position)
+    atoms = AtomData(ids=np.arange(1, n + 1), types=np.array([1] + [4] * 20),
+                     molecule=np.arange(1, n + 1), position=position,
+                     diameter=np.array([2 * r_disk] + [2 * r_wall] * 20),
+                     velocity=np.zeros((n, 2)), omega=np.zeros(n),
+                     box=(-0.5 * lx, 0.5 * lx, -h - r_wall, h + r_wall))
+    system, state, _ = from_atoms(atoms)
+    lists, state, _ = prepare(state, system, 0.002)
+    params = ContactParams()
+    c = contacts.sampled_contacts(state, system, lists, params, 2e-6, half_step=False)
+    got = analysis.wall_forces(c, state.particles.position, system)
+    hertz = math.sqrt(xi * r_wall * r_disk / (r_wall + r_disk)) * params.kn * xi
+    pressed, free = ("wall_top", "wall_bottom") if wall == "top" else ("wall_bottom", "wall_top")
+    assert float(got[pressed]) == pytest.approx(hertz / lx, rel=1e-9)
+    assert float(got[free]) == 0.0
+
+
+def test_wall_forces_balance_the_step_forces(sampled):
+    """On a real state (walls, dumbbells, a moving intruder): grain-grain forces cancel in the
+    sum over all grains, so the y force of the step's own last evaluation (the engine's force
+    array, the native kernel on the CPU) summed over the grains equals the walls' reactions
+    from `wall_forces` plus the intruder's push."""
+    state, system, lists, params, dt = sampled
+    c = contacts.sampled_contacts(state, system, lists, params, dt)
+    got = analysis.wall_forces(c, state.particles.position, system)
+    top, bottom = float(got["wall_top"]), float(got["wall_bottom"])
+    assert top > 0 and bottom > 0, "the test needs grains pressing on both walls"
+    total_y = float(jnp.sum(state.particles.force[: system.n_mobile, 1]))
+    from_intruder = float(jnp.sum(jnp.where(c.intruder_touching, c.intruder_force[:, 1], 0.0)))
+    # the walls push the grains down at the top and up at the bottom
+    expected = (bottom - top) * system.lx + from_intruder
+    scale = (top + bottom) * system.lx
+    assert total_y == pytest.approx(expected, abs=1e-10 * scale)
