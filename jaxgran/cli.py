@@ -3,6 +3,7 @@
     jaxgran run [CONFIG] [--set table.key=value ...] [--out DIR] [--quiet]
     jaxgran scan [CONFIG] [--set table.key=[v1, v2, ...] ...] [--out DIR] [--quiet]
     jaxgran sweep CONFIG [CONFIG ...] [--set ...] --out DIR [--cluster local|tcp://HOST:PORT]
+                  [--jobs N]
     jaxgran sens [CONFIG] --wrt contact.mu,contact.kn [--set ...] [--out DIR] [--windows K]
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
@@ -82,7 +83,7 @@ def sweep(args, parser) -> int:
     try:
         configs = [load_config(path, args.set) for path in args.configs]
         rows = run_sweep(configs, args.out, cluster=args.cluster, retries=args.retries,
-                         workers=args.workers)
+                         workers=args.workers, jobs=args.jobs)
     except ConfigError as err:
         parser.error(str(err))
     failed = [row for row in rows if row.get("error")]
@@ -194,7 +195,9 @@ def main(argv=None) -> int:
         "Without --cluster the scans run here one after another; --cluster local starts a "
         "Dask LocalCluster on this machine; --cluster tcp://HOST:PORT uses an existing Dask "
         "scheduler (workers need jaxgran installed and OUT on a shared file system). A scan "
-        "that fails is retried (--retries) and then reported in sweep.csv, member by member.")
+        "that fails is retried (--retries) and then reported in sweep.csv, member by member. "
+        "Run again with the same arguments, a sweep continues where it stopped: finished "
+        "members are skipped, checkpointed ones (run.checkpoint_every) resumed.")
     p.add_argument("configs", nargs="+", help="TOML scan configs")
     p.add_argument("--set", action="append", default=[], metavar="TABLE.KEY=VALUE",
                    help="override one entry of every config (repeatable)")
@@ -202,6 +205,9 @@ def main(argv=None) -> int:
     p.add_argument("--cluster", help="'local' or a Dask scheduler address (default: none)")
     p.add_argument("--workers", type=int, default=2, help="workers of --cluster local")
     p.add_argument("--retries", type=int, default=1, help="reruns of a failed scan")
+    p.add_argument("--jobs", type=int, default=1,
+                   help="single-run members (run.checkpoint_every set) run side by side, one "
+                   "process and one core each (default 1)")
     p = sub.add_parser(
         "sens", help="gradients of a run's mean drag with respect to its parameters",
         description="jax.grad of drag_mean (the quantity and window of summary.json) with "

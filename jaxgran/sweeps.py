@@ -39,8 +39,8 @@ from .lammps_data import write_data
 from .store import packing_key
 from .systems import from_atoms
 
-__all__ = ["fit_power_law", "fit_quadratic", "group_members", "plan", "read_scan", "scan",
-           "sweep", "write_scan"]
+__all__ = ["fit_power_law", "fit_quadratic", "group_members", "member_status", "plan",
+           "read_scan", "resumable_scan", "scan", "sweep", "write_scan"]
 
 #: columns of scan.csv after the varied keys
 SCAN_COLUMNS = ("drag_mean", "drag_err", "contacts_mean", "velocity", "travel", "steps",
@@ -103,30 +103,37 @@ def _prepare(members, say) -> list[dict]:
 
 
 def scan(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
-         devices=None) -> list[dict]:
+         devices=None, only: list[int] | None = None) -> list[dict]:
     """Run every member of a scan config into `out_dir` (default `output.dir`).
 
-    **Returns:** the rows of `scan.csv` (dicts). A member stopped by a guard keeps its
-    folder with what it measured, and its row carries the error.
+    `only`: run just these member indices (the others keep their folders; `resumable_scan`
+    uses it to skip finished members); the table is then not written.
+
+    **Returns:** the rows of `scan.csv` (dicts) of the members run. A member stopped by a
+    guard keeps its folder with what it measured, and its row carries the error.
     """
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     members = plan(config)
     folder = Path(out_dir or config["output"]["dir"])
     folder.mkdir(parents=True, exist_ok=True)
-    prepared = _prepare(members, say)
+    chosen = list(range(len(members))) if only is None else list(only)
+    prepared = _prepare([members[k] for k in chosen], say)
     groups = group_members(prepared)
-    say(f"jaxgran scan: {len(members)} members in {len(groups)} batch(es) -> {folder}")
+    say(f"jaxgran scan: {len(prepared)} members in {len(groups)} batch(es) -> {folder}")
     rows: list[dict | None] = [None] * len(prepared)
     for number, group in enumerate(groups):
-        for k, summary in zip(group, _run_group([prepared[k] for k in group], folder, group,
-                                                devices, say), strict=True):
-            rows[k] = _row(prepared[k], summary, number, folder / member_name(
-                k, prepared[k]["varied"]))
-    write_scan(folder, rows, list(cfg.scan_axes(config)))
+        indices = [chosen[k] for k in group]
+        for k, summary in zip(group, _run_group([prepared[k] for k in group], folder, indices,
+                                                devices, say, number), strict=True):
+            rows[k] = _row(prepared[k]["varied"], summary, number, folder / member_name(
+                chosen[k], prepared[k]["varied"]))
+    if only is None:
+        write_scan(folder, rows, list(cfg.scan_axes(config)))
     return rows
 
 
-def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say) -> list:
+def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say,
+               number: int = 0) -> list:
     first = group[0]["config"]
     dt, sample_every = first["run"]["dt"], first["run"]["sample_every"]
     limits = [p["config"]["run"]["max_overlap"] for p in group]
@@ -164,7 +171,8 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
         samples = result.samples or {}
         experiment.write_timeseries(member_folder / "timeseries.csv",
                                     experiment._columns(samples))
-        extra = dict(source=p["source"], scan=dict(member=k, batch_size=len(group)))
+        extra = dict(source=p["source"], scan=dict(member=k, batch=number,
+                                                   batch_size=len(group)))
         # no field frames and no force-chain snapshot in a scan: `jaxgran run` a member
         extra.update(experiment.write_analyses(member_folder, p["config"], samples))
         if result.error:
@@ -172,15 +180,15 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
         # the wall time is the batch's until this member left it, shared with the others
         summary = experiment.summarize(p["config"], samples, p["system"].n_grains, p["steps"],
                                        result.wall_time_s, extra)
-        (member_folder / "summary.json").write_text(experiment._json(summary))
+        experiment._atomic_write(member_folder / "summary.json", experiment._json(summary))
         if samples:
             experiment._plot_drag(member_folder, samples, p["config"])
         summaries.append(summary)
     return summaries
 
 
-def _row(p: dict, summary: dict, batch_number: int, member_folder: Path) -> dict:
-    row = dict(p["varied"])
+def _row(varied: dict, summary: dict, batch_number, member_folder: Path) -> dict:
+    row = dict(varied)
     for name in SCAN_COLUMNS:
         row[name] = summary.get(name, "")
     row.update(batch=batch_number, error=summary.get("error", ""), folder=member_folder.name)
@@ -341,14 +349,155 @@ def scan_summary(folder: str | Path) -> dict:
 # sweeps larger than one machine: whole scans dispatched to Dask distributed
 
 
-def _scan_task(config: dict, folder: str) -> list[dict]:
+def _scan_task(config: dict, folder: str, jobs: int = 1) -> list[dict]:
     """One scan, as a task (module level, so that Dask can send it to another process)."""
-    return scan(config, folder, quiet=True)
+    return resumable_scan(config, folder, jobs=jobs, quiet=True)
+
+
+# --------------------------------------------------------------------------------------------
+# resumable scans: what a sweep runs, so that a sweep run again continues where it stopped
+
+
+def _without_dir(config: dict) -> dict:
+    return dict(config, output={k: v for k, v in config["output"].items() if k != "dir"})
+
+
+def member_status(member_folder: Path, member: dict) -> str:
+    """Where a member of a scan stands: `"done"` (a `summary.json` and no checkpoint: finished,
+    or stopped by a guard, which is a result too), `"checkpoint"` (a `checkpoint.npz` to resume
+    from) or `"todo"`.
+
+    **Raises:** `cfg.ConfigError` when the folder holds a run of another config (a sweep must
+    not overwrite a result it did not make, nor mix it into its table)."""
+    saved = member_folder / "config.toml"
+    has_summary = (member_folder / "summary.json").exists()
+    has_checkpoint = (member_folder / "checkpoint.npz").exists()
+    if not saved.exists() or not (has_summary or has_checkpoint):
+        return "todo"
+    if _without_dir(cfg.load(saved)) != _without_dir(member):
+        raise cfg.ConfigError(f"{member_folder} holds a run of another config than this "
+                              "sweep's member (different arguments?): give another --out")
+    return "checkpoint" if has_checkpoint else "done"
+
+
+def _member_row(varied: dict, member_folder: Path) -> dict:
+    summary = json.loads((member_folder / "summary.json").read_text())
+    batch = summary.get("scan", {}).get("batch", "")
+    return _row(varied, {k: v for k, v in summary.items() if v is not None}, batch,
+                member_folder)
+
+
+def resumable_scan(config: dict, out_dir: str | Path, jobs: int = 1,
+                   quiet: bool = False) -> list[dict]:
+    """A scan that can be killed at any point and run again with the same arguments.
+
+    Each member's folder says where it stands (`member_status`): finished members are not run
+    again, members with a checkpoint are resumed (`experiment.resume`), the others run. When
+    `run.checkpoint_every` is set, members run one by one as single runs (each `jaxgran run`
+    with its checkpoints, up to `jobs` side by side as separate processes, members of one
+    packing one after another in the same queue so that a packing is made once); without it
+    the members left run as batches (`scan`), which a kill restarts from their first step.
+    The table (`scan.csv`, `scan.json`, the figure) is rebuilt from the members' own
+    `summary.json` files, so it is the same whether or not the scan was interrupted (up to
+    the wall times).
+
+    **Returns:** the rows of `scan.csv`.
+    """
+    say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
+    members = plan(config)
+    folder = Path(out_dir)
+    folder.mkdir(parents=True, exist_ok=True)
+    folders = [folder / member_name(k, varied) for k, (varied, _) in enumerate(members)]
+    status = [member_status(f, member) for f, (_, member) in zip(folders, members, strict=True)]
+    singles = [k for k, (_, m) in enumerate(members)
+               if status[k] == "checkpoint" or (status[k] == "todo"
+                                                and m["run"]["checkpoint_every"])]
+    batched = [k for k in range(len(members)) if status[k] == "todo" and k not in singles]
+    say(f"jaxgran sweep: {folder}: {status.count('done')} of {len(members)} members done, "
+        f"{status.count('checkpoint')} to resume, {status.count('todo')} to run")
+    if batched:
+        scan(config, folder, quiet=quiet, only=batched)
+    _run_singles([(members[k][1], folders[k], status[k]) for k in singles], jobs, say)
+    rows = []
+    for k, (varied, _) in enumerate(members):
+        if (folders[k] / "summary.json").exists():
+            rows.append(_member_row(varied, folders[k]))
+        else:
+            error = (folders[k] / "error.txt").read_text().strip() if (
+                folders[k] / "error.txt").exists() else "no summary.json"
+            rows.append(_row(varied, {}, "", folders[k]) | dict(error=error))
+    write_scan(folder, rows, list(cfg.scan_axes(config)))
+    return rows
+
+
+def _run_singles(work: list[tuple[dict, Path, str]], jobs: int, say) -> None:
+    """Run or resume single-run members, members of one packing in one queue, `jobs` queues
+    side by side (separate processes when `jobs` > 1)."""
+    queues: dict = {}
+    for member, member_folder, state in work:
+        key = (member["packing"]["file"], packing_key(member))
+        queues.setdefault(key, []).append((member, member_folder, state))
+    if jobs <= 1:
+        for queue in queues.values():
+            for item in queue:
+                _run_single(*item, say)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        for done in [pool.submit(_run_queue_in_processes, queue, say)
+                     for queue in queues.values()]:
+            done.result()
+
+
+def _run_single(member: dict, member_folder: Path, state: str, say) -> None:
+    member_folder.mkdir(parents=True, exist_ok=True)
+    (member_folder / "error.txt").unlink(missing_ok=True)
+    try:
+        if state == "checkpoint":
+            say(f"  resuming {member_folder.name}")
+            experiment.resume(member_folder, quiet=True)
+        else:
+            say(f"  running {member_folder.name}")
+            experiment.run(member, member_folder, quiet=True)
+    except experiment.RunError:
+        pass  # stopped by a guard: its summary.json says why, and it is a result
+    except Exception as err:  # noqa: BLE001 - reported in the table, never lost
+        experiment._atomic_write(member_folder / "error.txt", f"{type(err).__name__}: {err}")
+
+
+def _run_queue_in_processes(queue, say) -> None:
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ)
+    env.setdefault("JAXGRAN_CPU_THREADS", "1")  # side by side: a core each
+    for member, member_folder, state in queue:
+        member_folder.mkdir(parents=True, exist_ok=True)
+        (member_folder / "error.txt").unlink(missing_ok=True)
+        if state == "checkpoint":
+            command = ["resume", str(member_folder), "--quiet"]
+        else:
+            cfg.save(dict(member, output=dict(member["output"], dir=str(member_folder))),
+                     member_folder / "config.toml")
+            command = ["run", str(member_folder / "config.toml"), "--out", str(member_folder),
+                       "--quiet"]
+        say(f"  {command[0]} {member_folder.name} (separate process)")
+        done = subprocess.run([sys.executable, "-m", "jaxgran.cli", *command], env=env,
+                              capture_output=True, text=True)
+        if not (member_folder / "summary.json").exists() or (
+                member_folder / "checkpoint.npz").exists():
+            last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
+            experiment._atomic_write(member_folder / "error.txt", last)
 
 
 def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
-          retries: int = 1, workers: int = 2) -> list[dict]:
+          retries: int = 1, workers: int = 2, jobs: int = 1) -> list[dict]:
     """Run a list of scan configs (each one or more batches) and gather one table.
+
+    A sweep run again with the same arguments continues where it stopped
+    (`resumable_scan`): finished members are skipped, checkpointed ones resumed.
 
     **Arguments:**
     - `configs`: resolved configs (list-valued keys allowed); scan `k` writes into
@@ -359,6 +508,8 @@ def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
       need jaxgran installed and `out_dir` on a shared file system).
     - `retries`: a scan that raises is run again up to this many times (Dask's own retries on
       a cluster); after that each of its members is reported with the error.
+    - `jobs`: single-run members (`run.checkpoint_every` set) run this many side by side, each
+      in its own process (here, without `cluster`).
 
     **Returns:** the rows of `sweep.csv` (a `scan` column, then each scan's `scan.csv` rows).
     """
@@ -368,7 +519,7 @@ def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
         plan(config)  # every member of every scan checked before anything runs
     targets = [str(folder / f"scan_{k:03d}") for k in range(len(configs))]
     if cluster is None:
-        outcomes = [_in_process(config, target, retries)
+        outcomes = [_in_process(config, target, retries, jobs)
                     for config, target in zip(configs, targets, strict=True)]
     else:
         outcomes = _on_dask(configs, targets, cluster, retries, workers)
@@ -385,10 +536,10 @@ def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
     return rows
 
 
-def _in_process(config: dict, target: str, retries: int):
+def _in_process(config: dict, target: str, retries: int, jobs: int = 1):
     for attempt in range(retries + 1):
         try:
-            return _scan_task(config, target)
+            return _scan_task(config, target, jobs)
         except Exception as err:  # noqa: BLE001 - reported in the table, never lost
             if attempt == retries:
                 return err
