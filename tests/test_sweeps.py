@@ -199,3 +199,58 @@ def test_a_failing_scan_is_retried_and_reported_not_lost(packing_file, tmp_path)
     assert [r["intruder.velocity"] for r in rows] == [0.25, 0.5]
     assert all(r["error"] for r in rows)
     assert "sweep.csv" in os.listdir(tmp_path / "out")
+
+
+def _table_without_wall_times(path):
+    import csv
+
+    with open(path) as fh:
+        rows = list(csv.DictReader(fh))
+    return [{k: v for k, v in row.items() if k != "wall_time_s"} for row in rows]
+
+
+def test_a_killed_sweep_run_again_ends_with_the_uninterrupted_table(packing_file, tmp_path):
+    """A sweep killed inside a member (after its first checkpoint) and run again with the same
+    arguments resumes that member and runs the rest; its sweep.csv and every member's time
+    series equal an uninterrupted sweep's (all but the wall times)."""
+    import signal
+    import time
+
+    config = scan_config(packing_file, "run.checkpoint_every=1000")
+    path = tmp_path / "sweep.toml"
+    cfg.save(config, path)
+    whole = tmp_path / "whole"
+    sweeps.sweep([cfg.load(path)], whole)
+    broken = tmp_path / "broken"
+    command = [sys.executable, "-m", "jaxgran.cli", "sweep", str(path), "--out", str(broken)]
+    victim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = broken / "scan_000" / "000_velocity=0.25"
+    deadline = time.time() + 300
+    while not (first / "checkpoint.npz").exists():
+        assert victim.poll() is None, victim.communicate()
+        assert time.time() < deadline
+        time.sleep(0.05)
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait()
+    assert not (first / "summary.json").exists() and not (broken / "sweep.csv").exists()
+    again = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stderr
+    assert _table_without_wall_times(broken / "sweep.csv") == _table_without_wall_times(
+        whole / "sweep.csv")
+    for member in ("000_velocity=0.25", "001_velocity=0.5"):
+        a = (whole / "scan_000" / member / "timeseries.csv").read_text()
+        assert (broken / "scan_000" / member / "timeseries.csv").read_text() == a
+    # run a third time: everything is done, nothing runs, the table stays
+    before = (broken / "scan_000" / "000_velocity=0.25" / "summary.json").stat().st_mtime_ns
+    rows = sweeps.sweep([cfg.load(path)], broken)
+    assert (broken / "scan_000" / "000_velocity=0.25" / "summary.json").stat(
+    ).st_mtime_ns == before
+    assert [r["steps"] for r in rows] == [4000, 2000]
+
+
+def test_a_sweep_refuses_a_folder_of_another_config(packing_file, tmp_path):
+    config = scan_config(packing_file, "intruder.travel=0.0008")
+    sweeps.sweep([config], tmp_path)
+    other = scan_config(packing_file, "intruder.travel=0.0008", "contact.mu=0.1")
+    rows = sweeps.sweep([other], tmp_path, retries=0)
+    assert all("holds a run of another config" in r["error"] for r in rows)
