@@ -9,7 +9,9 @@ The files use ``atom_style hybrid sphere molecular`` (SPEC §6). Verified agains
 * ``Velocities`` section: ``atom-ID vx vy vz wx wy wz``.
 
 Atom types by kind: 1 disk, 2 dumbbell lobe, 3 intruder, 4 wall disk. The two lobes of a
-dumbbell share a molecule id; every other atom has a molecule id of its own.
+dumbbell share a nonzero molecule id. Every other atom has molecule id 0, LAMMPS's "no
+molecule" (what `create_atoms` gives and `write_data` keeps; any number of atoms may have it),
+or an id of its own (files written here give every atom one).
 
 The density column is LAMMPS's 3D density (LAMMPS sets ``mass = 4/3 π r³ ρ`` on reading). We
 write ``ρ = 3 ρ_A / (2 d)`` so that LAMMPS's own formula gives the 2D mass ``ρ_A π d²/4``; the
@@ -32,6 +34,8 @@ import re
 
 import numpy as np
 
+from .inputs import InputError
+
 __all__ = [
     "KNOWN_TYPES",
     "TYPE_DISK",
@@ -39,6 +43,7 @@ __all__ = [
     "TYPE_LOBE",
     "TYPE_WALL",
     "AtomData",
+    "DataFileError",
     "atom_masses",
     "dumbbell_pairs",
     "lammps_density",
@@ -52,6 +57,11 @@ TYPE_DISK, TYPE_LOBE, TYPE_INTRUDER, TYPE_WALL = 1, 2, 3, 4
 KNOWN_TYPES = (TYPE_DISK, TYPE_LOBE, TYPE_INTRUDER, TYPE_WALL)
 _TYPE_NAMES = {TYPE_DISK: "disk", TYPE_LOBE: "dumbbell lobe", TYPE_INTRUDER: "intruder",
                TYPE_WALL: "wall disk"}
+
+
+class DataFileError(InputError):
+    """A LAMMPS data file (or atoms) that breaks the conventions above; the message names the
+    file, the atom or line, and the fault. A `ValueError`, as these errors always were."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -112,16 +122,17 @@ def dumbbell_pairs(atoms: AtomData) -> np.ndarray:
     order = np.lexsort((ids, mol))
     rows = lobe_rows[order]
     if rows.size % 2:
-        raise ValueError("odd number of dumbbell lobes (type 2 atoms)")
+        raise DataFileError("odd number of dumbbell lobes (type 2 atoms)")
     pairs = rows.reshape(-1, 2)
     m = np.asarray(atoms.molecule)
     if np.any(m[pairs[:, 0]] != m[pairs[:, 1]]):
-        raise ValueError("dumbbell lobes (type 2) are not in pairs sharing a molecule id")
+        raise DataFileError("dumbbell lobes (type 2) are not in pairs sharing a molecule id")
     return pairs
 
 
 def validate(atoms: AtomData, source: str = "<AtomData>") -> None:
-    """Check the conventions of SPEC §6; raise ValueError naming `source`, atom and fault."""
+    """Check the conventions of the module docstring (the README's "LAMMPS data files"); raise
+    `DataFileError` naming `source`, the atom and the fault."""
     ids = np.asarray(atoms.ids)
     n = ids.shape[0]
     for name, arr, shape in (
@@ -130,24 +141,24 @@ def validate(atoms: AtomData, source: str = "<AtomData>") -> None:
         ("velocity", atoms.velocity, (n, 2)), ("omega", atoms.omega, (n,)),
     ):
         if np.shape(arr) != shape:
-            raise ValueError(f"{source}: {name} has shape {np.shape(arr)}, expected {shape}")
+            raise DataFileError(f"{source}: {name} has shape {np.shape(arr)}, expected {shape}")
     if atoms.image is not None and np.shape(atoms.image) != (n, 2):
-        raise ValueError(f"{source}: image has shape {np.shape(atoms.image)}, expected {(n, 2)}")
+        raise DataFileError(f"{source}: image has shape {np.shape(atoms.image)}, expected {(n, 2)}")
     xlo, xhi, ylo, yhi = (float(v) for v in atoms.box)
     if not (xhi > xlo and yhi > ylo):
-        raise ValueError(f"{source}: empty box {atoms.box}")
+        raise DataFileError(f"{source}: empty box {atoms.box}")
 
     uniq, counts = np.unique(ids, return_counts=True)
     if np.any(counts > 1):
-        raise ValueError(f"{source}: atom id {int(uniq[counts > 1][0])} appears more than once")
+        raise DataFileError(f"{source}: atom id {int(uniq[counts > 1][0])} appears more than once")
     if n and ids.min() < 1:
-        raise ValueError(f"{source}: atom id {int(ids.min())} is not positive")
+        raise DataFileError(f"{source}: atom id {int(ids.min())} is not positive")
 
     types = np.asarray(atoms.types)
     bad = ~np.isin(types, KNOWN_TYPES)
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(
+        raise DataFileError(
             f"{source}: atom {int(ids[i])} has unknown atom type {int(types[i])} "
             f"(allowed: 1 disk, 2 dumbbell lobe, 3 intruder, 4 wall disk)")
 
@@ -155,7 +166,7 @@ def validate(atoms: AtomData, source: str = "<AtomData>") -> None:
     bad = ~(np.isfinite(d) & (d > 0))
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(
+        raise DataFileError(
             f"{source}: atom {int(ids[i])} has diameter {float(d[i])!r}; it must be > 0")
     for name, arr in (("position", atoms.position), ("velocity", atoms.velocity),
                       ("omega", atoms.omega)):
@@ -163,13 +174,30 @@ def validate(atoms: AtomData, source: str = "<AtomData>") -> None:
         bad = ~np.all(np.isfinite(a), axis=1)
         if np.any(bad):
             i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"{source}: atom {int(ids[i])} has a non-finite {name}")
+            raise DataFileError(f"{source}: atom {int(ids[i])} has a non-finite {name}")
 
-    mol = np.asarray(atoms.molecule)
-    if n and mol.min() < 1:
+    _check_molecules(ids, types, np.asarray(atoms.molecule), source)
+
+
+def _check_molecules(ids, types, mol, source) -> None:
+    """Molecule ids as LAMMPS uses them: 0 is "no molecule", the id of every atom that belongs
+    to none (`create_atoms` gives it, `write_data` keeps it), so any number of single atoms
+    may have it; a nonzero id is shared by the two lobes of one dumbbell, or held by one
+    single atom (files written by jaxgran give every atom an id of its own)."""
+    n = ids.shape[0]
+    if n and mol.min() < 0:
         i = int(np.argmin(mol))
-        raise ValueError(f"{source}: atom {int(ids[i])} has molecule id {int(mol[i])}; "
-                         "molecule ids must be positive")
+        raise DataFileError(f"{source}: atom {int(ids[i])} has molecule id {int(mol[i])}; "
+                            "molecule ids must be 0 (no molecule) or positive")
+    lone = (mol == 0) & (types == TYPE_LOBE)
+    if np.any(lone):
+        i = int(np.flatnonzero(lone)[0])
+        raise DataFileError(
+            f"{source}: atom {int(ids[i])} is a dumbbell lobe (type 2) with molecule id 0 (no "
+            "molecule); the two lobes of a dumbbell share a nonzero molecule id")
+    keep = mol != 0
+    ids, types, mol = ids[keep], types[keep], mol[keep]
+    n = ids.shape[0]
     order = np.argsort(mol, kind="stable")
     mol_sorted = mol[order]
     starts = np.flatnonzero(np.r_[True, mol_sorted[1:] != mol_sorted[:-1]])
@@ -182,7 +210,7 @@ def validate(atoms: AtomData, source: str = "<AtomData>") -> None:
         m_id = int(mol_sorted[s])
         if size == 1:
             if rtypes[0] == TYPE_LOBE:
-                raise ValueError(
+                raise DataFileError(
                     f"{source}: atom {int(ids[rows[0]])} is a dumbbell lobe (type 2) but no other "
                     f"atom shares its molecule id {m_id}; lobes must come in pairs")
         elif size == 2 and np.all(rtypes == TYPE_LOBE):
@@ -194,7 +222,7 @@ def validate(atoms: AtomData, source: str = "<AtomData>") -> None:
                 for r in rows[:6])
             if size > 6:
                 desc += ", ..."
-            raise ValueError(
+            raise DataFileError(
                 f"{source}: molecule id {m_id} is shared by {size} atoms ({desc}); only the two "
                 f"lobes (type 2) of one dumbbell may share a molecule id")
 
@@ -230,14 +258,14 @@ def _parse_table(lines, ncols_allowed, what, path):
         return np.zeros((0, ncols_allowed[0]), dtype=str)
     ncol = len(lines[0][1].split())
     if ncol not in ncols_allowed:
-        raise ValueError(
+        raise DataFileError(
             f"{path}: line {lines[0][0]}: {what} line has {ncol} columns, expected "
             f"{' or '.join(str(c) for c in ncols_allowed)}")
     rows = []
     for lineno, text in lines:
         toks = text.split()
         if len(toks) != ncol:
-            raise ValueError(f"{path}: line {lineno}: {what} line has {len(toks)} columns, "
+            raise DataFileError(f"{path}: line {lineno}: {what} line has {len(toks)} columns, "
                              f"expected {ncol} like the first line of the section")
         rows.append(toks)
     return np.array(rows, dtype=str)
@@ -250,7 +278,7 @@ def _to_int(col, what, path):
         # e.g. "1.0": accept integral floats, reject the rest
         f = col.astype(np.float64)
         if np.any(f != np.round(f)):
-            raise ValueError(f"{path}: non-integer value in {what}") from None
+            raise DataFileError(f"{path}: non-integer value in {what}") from None
         return f.astype(np.int64)
 
 
@@ -258,7 +286,7 @@ def _to_float(col, what, path):
     try:
         return np.array([float(v) for v in col], dtype=np.float64)
     except ValueError as e:
-        raise ValueError(f"{path}: bad number in {what}: {e}") from None
+        raise DataFileError(f"{path}: bad number in {what}: {e}") from None
 
 
 def read_data(path) -> AtomData:
@@ -266,11 +294,18 @@ def read_data(path) -> AtomData:
 
     Accepts the files LAMMPS's own ``write_data`` produces (``Masses`` sections, ``Bonds``-less
     files, extra header lines such as ``0 bonds``, image flags, ``Atoms # hybrid`` comments).
-    Rows are sorted by atom id. Raises ValueError naming the file, the atom and the fault.
+    Rows are sorted by atom id. Molecule id 0 (LAMMPS's "no molecule") is accepted for every
+    atom but a lobe. Raises `DataFileError` (a ValueError) naming the file, the atom and the
+    fault.
     """
     path = os.fspath(path)
-    with open(path) as fh:
-        raw = fh.read().splitlines()
+    try:
+        with open(path) as fh:
+            raw = fh.read().splitlines()
+    except FileNotFoundError:
+        raise DataFileError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise DataFileError(f"{path}: cannot be read as a text file ({err})") from None
 
     header = {}
     sections: dict[str, list] = {}
@@ -286,7 +321,7 @@ def read_data(path) -> AtomData:
             # means a section name
             name = " ".join(text.split())
             if name in sections:
-                raise ValueError(f"{path}: line {lineno}: section {name!r} appears twice")
+                raise DataFileError(f"{path}: line {lineno}: section {name!r} appears twice")
             sections[name] = []
             section_hint[name] = comment
             current = name
@@ -302,13 +337,13 @@ def read_data(path) -> AtomData:
         sections[current].append((lineno, text))
 
     if "atoms" not in header:
-        raise ValueError(f"{path}: no 'N atoms' line in the header")
+        raise DataFileError(f"{path}: no 'N atoms' line in the header")
     natoms = int(header["atoms"][0])
     if "tilt" in header and any(float(v) != 0.0 for v in header["tilt"]):
-        raise ValueError(f"{path}: triclinic boxes are not supported")
+        raise DataFileError(f"{path}: triclinic boxes are not supported")
     for key in ("x", "y"):
         if key not in header:
-            raise ValueError(f"{path}: no '{key}lo {key}hi' line in the header")
+            raise DataFileError(f"{path}: no '{key}lo {key}hi' line in the header")
     xlo, xhi = (float(v) for v in header["x"])
     ylo, yhi = (float(v) for v in header["y"])
     if "atom types" in header:
@@ -321,18 +356,18 @@ def read_data(path) -> AtomData:
         if natoms == 0:
             sections["Atoms"] = []
         else:
-            raise ValueError(f"{path}: no Atoms section")
+            raise DataFileError(f"{path}: no Atoms section")
     hint = section_hint.get("Atoms", "")
     if hint:
         words = hint.split()
         if words[0] != "hybrid" or (len(words) > 1 and words[1:] != ["sphere", "molecular"]):
-            raise ValueError(
+            raise DataFileError(
                 f"{path}: Atoms section is for atom style {hint!r}; expected 'hybrid sphere "
                 "molecular' (columns: id type x y z diameter density molecule [ix iy iz])")
 
     table = _parse_table(sections["Atoms"], (8, 11), "Atoms", path)
     if table.shape[0] != natoms:
-        raise ValueError(f"{path}: header says {natoms} atoms but the Atoms section has "
+        raise DataFileError(f"{path}: header says {natoms} atoms but the Atoms section has "
                          f"{table.shape[0]} lines")
     ids = _to_int(table[:, 0], "atom ids", path)
     types = _to_int(table[:, 1], "atom types", path)
@@ -347,7 +382,7 @@ def read_data(path) -> AtomData:
     bad = xyz[:, 2] != 0.0
     if np.any(bad):
         i = int(np.flatnonzero(bad)[0])
-        raise ValueError(
+        raise DataFileError(
             f"{path}: atom {int(ids[i])} has z = {float(xyz[i, 2])!r}; a 2D file needs z = 0")
 
     order = np.argsort(ids, kind="stable")
@@ -364,8 +399,8 @@ def read_data(path) -> AtomData:
     if "Velocities" in sections:
         vt = _parse_table(sections["Velocities"], (7,), "Velocities", path)
         if vt.shape[0] != natoms:
-            raise ValueError(f"{path}: header says {natoms} atoms but the Velocities section has "
-                             f"{vt.shape[0]} lines")
+            raise DataFileError(f"{path}: header says {natoms} atoms but the Velocities "
+                                f"section has {vt.shape[0]} lines")
         vids = _to_int(vt[:, 0], "Velocities atom ids", path)
         vals = np.stack([_to_float(vt[:, c], "Velocities", path) for c in range(1, 7)], axis=1)
         vorder = np.argsort(vids, kind="stable")
@@ -377,13 +412,13 @@ def read_data(path) -> AtomData:
             what = (f"atom {int(missing[0])} has no Velocities line" if missing.size else
                     f"Velocities line for atom {int(extra[0])}, which is not in Atoms" if extra.size
                     else "an atom id appears twice in Velocities")
-            raise ValueError(f"{path}: {what}")
+            raise DataFileError(f"{path}: {what}")
         velocity = vals[:, 0:2].copy()
         omega = vals[:, 5].copy()
         bad = (vals[:, 2] != 0.0) | (vals[:, 3] != 0.0) | (vals[:, 4] != 0.0)
         if np.any(bad):
             i = int(np.flatnonzero(bad)[0])
-            raise ValueError(f"{path}: atom {int(ids[i])} has a nonzero vz, wx or wy; a 2D file "
+            raise DataFileError(f"{path}: atom {int(ids[i])} has a nonzero vz, wx or wy; a 2D file "
                              "needs only vx vy wz")
 
     atoms = AtomData(ids=ids, types=types, molecule=molecule, position=position,

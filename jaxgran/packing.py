@@ -265,7 +265,10 @@ def overlaps(atoms: AtomData) -> dict:
     d = p[i] - p[j]
     d[:, 0] -= lx * np.round(d[:, 0] / lx)
     xi = r[i] + r[j] - np.hypot(d[:, 0], d[:, 1])
-    exempt = (atoms.molecule[i] == atoms.molecule[j]) | ((t[i] == TYPE_WALL) & (t[j] == TYPE_WALL))
+    # a dumbbell's own lobes share a nonzero molecule id (0 is LAMMPS's "no molecule")
+    mol = np.asarray(atoms.molecule)
+    same_body = (mol[i] == mol[j]) & (mol[i] != 0)
+    exempt = same_body | ((t[i] == TYPE_WALL) & (t[j] == TYPE_WALL))
     rel = np.where(exempt | (xi <= 0), 0.0, xi / np.minimum(r[i], r[j]))
     wall = (t[i] == TYPE_WALL) | (t[j] == TYPE_WALL)
     intruder = (t[i] == TYPE_INTRUDER) | (t[j] == TYPE_INTRUDER)

@@ -20,6 +20,7 @@ from jaxgran.lammps_data import (
     TYPE_WALL,
     AtomData,
     atom_masses,
+    dumbbell_pairs,
     lammps_density,
     read_data,
     write_data,
@@ -181,6 +182,10 @@ def _file_with(tmp_path, atoms_lines: str, n: int) -> str:
     ("1 1 0 0 0 0.01 1 7\n2 2 0.1 0 0 0.01 1 7", 2,
      r"molecule id 7 is shared by 2 atoms .*atom 1 \(disk\)"),
     ("1 1 0 0 0 0.01 1 1\n1 1 0.1 0 0 0.01 1 2", 2, r"atom id 1 appears more than once"),
+    # molecule 0 is LAMMPS's "no molecule": never a lobe's; negative ids are no molecule id
+    ("1 2 0 0 0 0.01 1 0\n2 2 0.1 0 0 0.01 1 0", 2,
+     r"atom 1 is a dumbbell lobe \(type 2\) with molecule id 0"),
+    ("1 1 0 0 0 0.01 1 -3", 1, r"atom 1 has molecule id -3"),
     ("1 1 0 0 0.2 0.01 1 1", 1, r"atom 1 has z = 0.2"),
     ("1 1 0 0 0 0 1 1", 1, r"atom 1 has diameter 0.0"),
     ("1 1 0 0 0 0.01 1 1", 2, r"header says 2 atoms but the Atoms section has 1"),
@@ -191,6 +196,16 @@ def test_reader_rejects_bad_files(tmp_path, lines, n, pattern):
     with pytest.raises(ValueError, match=pattern) as e:
         read_data(path)
     assert path in str(e.value)
+
+
+def test_reader_accepts_molecule_id_zero_for_single_atoms(tmp_path):
+    # LAMMPS's create_atoms gives every atom molecule 0; lobes still pair by their own id
+    path = _file_with(tmp_path, "1 1 0 0 0 0.01 1 0\n2 4 0.1 0 0 0.01 1 0\n3 3 0.3 0 0 0.02 1 0"
+                      "\n4 2 -0.2 0 0 0.007 1 5\n5 2 -0.21 0 0 0.007 1 5\n6 1 0.5 0 0 0.01 1 0",
+                      6)
+    atoms = read_data(path)
+    np.testing.assert_array_equal(atoms.molecule, [0, 0, 0, 5, 5, 0])
+    np.testing.assert_array_equal(dumbbell_pairs(atoms), [[3, 4]])
 
 
 def test_reader_rejects_other_atom_style(tmp_path):

@@ -308,3 +308,80 @@ def test_roundtrip_with_full_precision_diameters(tmp_path, packing, density_disc
         np.testing.assert_allclose(rb[DENSITY_COLUMN], ra[DENSITY_COLUMN], rtol=2e-15,
                                    atol=0, err_msg=f"atom {k:.0f}")
     assert rows_bitwise_equal(a["sections"]["Velocities"], b["sections"]["Velocities"])
+
+
+# --------------------------------------------------------------------------------------------
+# (c) a packing made in LAMMPS with its usual commands: single atoms at molecule id 0
+
+
+def lammps_made_deck() -> str:
+    """A box built with `create_atoms single` (so every atom has molecule id 0, LAMMPS's "no
+    molecule"), two dumbbells paired afterwards with `set atom ... mol`, velocities set per
+    atom (each dumbbell's lobes alike: a rigid motion), written with `write_data`.
+
+    Wall disks at y = +-0.025 (ids 1-20), the intruder (21), a disk 0.2 mm ahead of it (22)
+    moving into dumbbell 1 (23, 24), a free spinning disk (25) and dumbbell 2 (26, 27) 0.2 mm
+    above a wall disk, moving into it: contacts of every kind within a few hundred steps.
+    """
+    a = float(np.cos(0.3) * 0.007), float(np.sin(0.3) * 0.007)
+    walls = "\n".join(f"create_atoms    4 single {-0.045 + 0.01 * i!r} {y!r} 0 units box"
+                      for y in (-0.025, 0.025) for i in range(10))
+    atoms = [(3, 0.0, 0.0), (1, 0.0152, 0.0), (2, 0.024, 0.001),
+             (2, 0.024 + a[0], 0.001 + a[1]), (1, -0.02, 0.01), (2, -0.025, -0.0163),
+             (2, -0.018, -0.0163)]
+    singles = "\n".join(f"create_atoms    {t} single {x!r} {y!r} 0 units box" for t, x, y in atoms)
+    return f"""region          box block -0.05 0.05 -0.03 0.03 -0.5 0.5
+create_box      4 box
+{walls}
+{singles}
+set             type 1 diameter 0.01
+set             type 2 diameter 0.007
+set             type 3 diameter 0.02
+set             type 4 diameter 0.01
+set             type * density/disc {RHO_A!r}
+set             atom 23*24 mol 1
+set             atom 26*27 mol 2
+set             atom 22 vx 0.3 vy 0.0
+set             atom 23*24 vx -0.05 vy 0.02
+set             atom 25 vx -0.2 vy 0.1 omega 0 0 40
+set             atom 26*27 vx 0.0 vy -0.3
+write_data      lammps_made.data
+"""
+
+
+def test_a_packing_made_in_lammps_loads_and_runs_as_in_lammps(tmp_path):
+    import jaxgran as jg
+    from jaxgran.lammps import LammpsModel, run_lammps
+
+    run_deck(tmp_path, lammps_made_deck())
+    atoms = read_data(tmp_path / "lammps_made.data")
+    mol = dict(zip(atoms.ids.tolist(), atoms.molecule.tolist(), strict=True))
+    assert {mol[k] for k in range(1, 23)} | {mol[25]} == {0}  # as create_atoms made them
+    assert [mol[k] for k in (23, 24, 26, 27)] == [1, 1, 2, 2]
+    system, state, layout = jg.from_atoms(atoms, RHO_A, "sphere", intruder_velocity=0.5)
+    assert (system.n_disks, system.n_bodies, system.n_walls) == (2, 2, 20)
+    # the lobes paired by their molecule id: rows n_disks + 2b, n_disks + 2b + 1
+    lobes = layout.atom_ids[system.n_disks:system.n_disks + 4].tolist()
+    assert lobes == [23, 24, 26, 27]
+
+    params = jg.ContactParams(mu=0.5)
+    model = LammpsModel(kn=params.kn, kt=params.kt, gamma_n=params.gamma_n,
+                        gamma_t=params.gamma_t, mu=0.5, dt=2e-6, inertia="sphere",
+                        intruder_velocity=0.5)
+    n_steps = 1500
+    ref = run_lammps(atoms, model, n_steps, dump_every=n_steps)
+    final, _, samples, _ = jg.simulate(state, system, params, 2e-6, n_steps,
+                                       sample_every=n_steps)
+    ours = jg.to_atoms(final, system, layout, atoms.box)
+    np.testing.assert_array_equal(ours["ids"], ref.ids)
+    theirs = {k: v[-1] for k, v in ref.frames.items()}
+    # every grain was hit: the intruder pushed the disk into dumbbell 1, dumbbell 2 bounced
+    moved = np.abs(theirs["velocity"] - atoms.velocity).max(axis=1)
+    index = {k: i for i, k in enumerate(ref.ids.tolist())}
+    assert all(moved[index[k]] > 0.01 for k in (22, 23, 24, 26, 27))
+    for name in ("velocity", "omega"):
+        scale = np.abs(theirs[name]).max()
+        err = np.abs(ours[name] - theirs[name]).max() / scale
+        assert err < 1e-8, f"{name}: relative difference {err:.3g}"  # the parity tests' bound
+    np.testing.assert_allclose(ours["position"], theirs["position"], rtol=0,
+                               atol=1e-12 * np.abs(theirs["position"]).max())
