@@ -40,6 +40,7 @@ class Key:
     choices: tuple | None = None
     optional: bool = False  # may be absent (default None)
     doc: str = ""
+    why: str = ""  # why the range is what it is, added to the message that refuses a value
 
     @property
     def scannable(self) -> bool:
@@ -94,7 +95,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
     },
     "contact": {
         "kn": _f(2.0e9, 0.0, None, low_open=True, doc="normal stiffness (kg m^-1 s^-2)"),
-        "kt": _f(2.456e9, 0.0, None, doc="tangential stiffness (kg m^-1 s^-2)"),
+        # kt = 0 is refused rather than given a limit: the Coulomb cap of a sliding contact
+        # rescales the spring with m_eff gamma_t / kt (contact.py, as LAMMPS's
+        # gran/hertz/history), which is inf at kt = 0 and makes the spring and force NaN
+        "kt": _f(2.456e9, 0.0, None, low_open=True, doc="tangential stiffness (kg m^-1 s^-2)",
+                 why="a sliding contact's spring is rescaled with m_eff gamma_t / kt (as in "
+                     "LAMMPS's gran/hertz/history), so kt = 0 gives NaN forces as soon as a "
+                     "contact slides"),
         "gamma_n": _f(8.0e6, 0.0, None, doc="normal damping ((m s)^-1)"),
         "gamma_t": _f(8.0e6, 0.0, None, doc="tangential damping ((m s)^-1)"),
         "mu": _f(0.5, 0.0, 10.0, doc="friction coefficient"),
@@ -216,7 +223,8 @@ def _check_key(table: str, name: str, value) -> None:
                           f"got {value!r} ({type(value).__name__})")
     for v in value if isinstance(value, list) else [value]:
         if not _in_range(key, v):
-            raise ConfigError(f"{where} must be {key.allowed()}, got {v!r}")
+            raise ConfigError(f"{where} must be {key.allowed()}, got {v!r}"
+                              + (f": {key.why}" if key.why else ""))
 
 
 def _check_relations(config: dict) -> None:
@@ -359,22 +367,35 @@ def load(path: str | Path | None = None, overrides: Iterable[str] = ()) -> dict:
 
     **Returns:** the resolved config. **Raises:** `ConfigError` (also for unreadable files).
     """
-    data: dict = {}
-    if path is not None:
-        try:
-            with open(path, "rb") as fh:
-                data = tomllib.load(fh)
-        except FileNotFoundError:
-            raise ConfigError(f"config file {path} not found") from None
-        except tomllib.TOMLDecodeError as err:
-            raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+    data = {} if path is None else _read_toml(path)
+    overrides = list(overrides)
     for text in overrides:
         table, name, value = parse_override(text)
         data.setdefault(table, {})
         if not isinstance(data[table], dict):
             raise ConfigError(f"[{table}] must be a table of keys")
         data[table][name] = value
-    return validate(data)
+    if path is None:
+        return validate(data)
+    try:
+        return validate(data)
+    except ConfigError as err:
+        # name the file the value came from (the message names the key)
+        where = f"{path}{' with --set' if overrides else ''}"
+        raise ConfigError(f"{where}: {err}") from None
+
+
+def _read_toml(path) -> dict:
+    """The TOML file's tables; `ConfigError` naming the file when it cannot be read."""
+    try:
+        with open(path, "rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"config file {path} not found") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"config file {path} is not valid TOML: {err}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise ConfigError(f"config file {path} cannot be read: {err}") from None
 
 
 def dumps(config: dict) -> str:

@@ -53,6 +53,9 @@ def test_file_and_overrides(tmp_path):
                                            r"exist"),
     (["system.h=-0.1"], r"system\.h must be a number in \(0, 100\]"),
     (["grains.disk_diameter=0"], r"grains\.disk_diameter must be a number in \(0, 1\]"),
+    (["contact.kt=0"], r"contact\.kt must be a number in \(0, inf\], got 0: a sliding "
+                       r"contact's spring is rescaled with m_eff gamma_t / kt"),
+    (["contact.kt=[2e9, 0]"], r"contact\.kt must be a number in \(0, inf\], got 0"),
     (["phi=0.5"], r"--set takes table\.key=value"),
     (["system.phi"], r"--set takes table\.key=value"),
 ])
@@ -72,6 +75,29 @@ def test_bad_files(tmp_path):
     wrong.write_text("system = 3\n")
     with pytest.raises(cfg.ConfigError, match=r"\[system\] must be a table"):
         cfg.load(wrong)
+    with pytest.raises(cfg.ConfigError, match="cannot be read"):
+        cfg.load(tmp_path)  # a folder
+    # a value refused names the file it came from
+    wrong.write_text("[contact]\nmu = -1\n")
+    with pytest.raises(cfg.ConfigError, match=f"^{wrong}: contact.mu must be"):
+        cfg.load(wrong)
+
+
+def test_kt_zero_would_give_nan_when_a_contact_slides():
+    # why contact.kt = 0 is refused: an oblique frictional collision (mu = 0.1) slides
+    import numpy as np
+
+    import jaxgran as jg
+    from helpers import two_disks
+
+    atoms = two_disks(0.5, gap=1e-7, offset_y=0.008)
+    system, state, _ = jg.from_atoms(atoms, periodic_y=True)
+    final, _, _, _ = jg.simulate(state, system, jg.ContactParams(mu=0.1), 2e-6, 200,
+                                 sample_every=200)
+    assert np.all(np.isfinite(np.asarray(final.particles.velocity)))
+    with pytest.raises(jg.SimulationError, match="non-finite positions"):
+        jg.simulate(state, system, jg.ContactParams(kt=0.0, mu=0.1), 2e-6, 200,
+                    sample_every=200)
 
 
 def test_describe_lists_every_key():
