@@ -173,7 +173,7 @@ def packing_atoms(state: State, system: System, layout, template: AtomData, h: f
 
 def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
              contact: ContactParams | None = None, areal_density: float = 20.0,
-             inertia: str = "disk", progress=None):
+             inertia: str = "disk", progress=None, on_chunk=None):
     """Compress a packing with walls at `+-h0` (from its box) to walls at `+-h`, then relax.
 
     The channel shrinks continuously at `strain_rate` in chunks of `stage_steps` steps
@@ -187,6 +187,13 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     - `protocol`: the knobs (see `Protocol` and the module docstring).
     - `contact`: the contact law (its `mu` and `viscous` are replaced by the protocol's).
     - `progress`: optional `progress(text)`.
+    - `on_chunk`: optional `on_chunk(state, system, lists, params, info)`, called after every
+      compression chunk (paused ones included) with the state after its last step, lists
+      valid for it (springs in their slots) and the contact law of the compression, so a
+      caller can record the packing along the way (e.g. contacts and stress against phi);
+      `info` is a dict: `steps`, `phi` (eq. (3) at the current gap), `h` (current wall
+      position), `compressed` (False for a paused chunk), `max_overlap` and `kinetic_energy`
+      (as measured before the chunk). Its return value is ignored; it changes nothing.
 
     **Returns:** `(atoms, report)`: the relaxed packing in a box of walls at `+-h`, and a dict
     (`steps`, `compression_steps`, `relax_steps`, `kinetic_energy`, `threshold`,
@@ -270,6 +277,11 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         stage += 1
         lists, state, _ = prepare(state, system, skin, lists)
         rebuilds += 1
+        if on_chunk is not None:
+            on_chunk(state, system, lists, params, dict(
+                steps=steps, phi=grain_area / (system.lx * 2 * half_gap - intruder_area),
+                h=half_gap + 0.5 * w, compressed=factor != 1.0, max_overlap=overlap,
+                kinetic_energy=energy))
         if progress is not None and stage % 100 == 0:
             progress(f"compression: {steps} steps, walls at +-{half_gap + 0.5 * w:.4f} m, "
                      f"largest overlap {overlap:.2g}, kinetic energy {energy:.2g} J")

@@ -71,3 +71,33 @@ def test_target_must_be_below_the_loose_walls():
     loose = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=0)
     with pytest.raises(ValueError, match=r"system\.h"):
         compress(loose, 0.2)
+
+
+def test_on_chunk_hook_records_the_compression_and_changes_nothing():
+    from jaxgran.compression import Protocol
+    from jaxgran.observables import largest_overlap
+
+    loose = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=0)
+    protocol = Protocol(strain_rate=50.0)  # a short compression: 0.12 -> 0.1 m in ~1 900 steps
+    seen = []
+
+    def on_chunk(state, system, lists, params, info):
+        # lists valid for the state: the largest overlap is the one compress measures next
+        seen.append(dict(info, overlap_now=float(largest_overlap(state, system, lists)),
+                         mu=float(params.mu)))
+
+    plain, plain_report = compress(loose, 0.1, protocol)
+    hooked, report = compress(loose, 0.1, protocol, on_chunk=on_chunk)
+    np.testing.assert_array_equal(hooked.position, plain.position)
+    assert report["compression_steps"] == plain_report["compression_steps"]
+    assert len(seen) == report["compression_steps"] // protocol.stage_steps
+    steps = [s["steps"] for s in seen]
+    assert steps == sorted(steps) and steps[-1] == report["compression_steps"]
+    phi = np.array([s["phi"] for s in seen])
+    assert np.all(np.diff(phi) >= 0) and phi[0] > 0.45
+    assert phi[-1] == pytest.approx(grain_area_fraction(hooked, 0.1), rel=1e-9)
+    assert seen[-1]["h"] == pytest.approx(0.1, rel=1e-9)
+    assert all(s["mu"] == protocol.mu for s in seen)
+    # each chunk's max_overlap is the one measured before the next chunk
+    np.testing.assert_allclose([s["max_overlap"] for s in seen[1:]],
+                               [s["overlap_now"] for s in seen[:-1]], rtol=1e-12, atol=1e-15)
