@@ -8,10 +8,13 @@ import pytest
 nbformat = pytest.importorskip("nbformat")
 nbclient = pytest.importorskip("nbclient")
 
-NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
+ROOT = Path(__file__).parent.parent
+#: the notebooks, and the studies' notebooks (which only read their committed results)
+NOTEBOOKS = sorted(ROOT.glob("notebooks/*.ipynb")) + sorted(ROOT.glob("studies/*/*.ipynb"))
 #: a line each notebook prints only when it got to its end with results
 FINISHED = {"gradients_and_calibration.ipynb": "recovered k_n",
-            "drag_study.ipynb": "mean contacts of type a / b"}
+            "drag_study.ipynb": "mean contacts of type a / b",
+            "box_ladder.ipynb": "box ladder table done"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
