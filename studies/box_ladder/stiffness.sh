@@ -3,7 +3,7 @@
 # lx = 0.6 m, phi = 0.82, mu = 0.5, seed 0): the same packing run with k_n and k_t x0.1 and
 # x10. In an elastic (jammed) regime the drag at fixed travel follows k_n; in a flowing one it
 # does not. The x1 run is the ladder's own member. Resumable like run.sh.
-set -euo pipefail
+set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 out="${OUT:-$here/runs}"
 export JAXGRAN_CPU_THREADS="${JAXGRAN_CPU_THREADS:-1}"
