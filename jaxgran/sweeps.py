@@ -363,9 +363,9 @@ def _without_dir(config: dict) -> dict:
 
 
 def member_status(member_folder: Path, member: dict) -> str:
-    """Where a member of a scan stands: `"done"` (a `summary.json` and no checkpoint: finished,
-    or stopped by a guard, which is a result too), `"checkpoint"` (a `checkpoint.npz` to resume
-    from) or `"todo"`.
+    """Where a member of a scan stands: `"done"` (a `summary.json`: finished, or stopped by a
+    guard, which is a result too; such a run keeps its last checkpoint), `"checkpoint"` (a
+    `checkpoint.npz` and no summary: interrupted, to be resumed) or `"todo"`.
 
     **Raises:** `cfg.ConfigError` when the folder holds a run of another config (a sweep must
     not overwrite a result it did not make, nor mix it into its table)."""
@@ -377,7 +377,7 @@ def member_status(member_folder: Path, member: dict) -> str:
     if _without_dir(cfg.load(saved)) != _without_dir(member):
         raise cfg.ConfigError(f"{member_folder} holds a run of another config than this "
                               "sweep's member (different arguments?): give another --out")
-    return "checkpoint" if has_checkpoint else "done"
+    return "done" if has_summary else "checkpoint"
 
 
 def _member_row(varied: dict, member_folder: Path) -> dict:

@@ -254,3 +254,16 @@ def test_a_sweep_refuses_a_folder_of_another_config(packing_file, tmp_path):
     other = scan_config(packing_file, "intruder.travel=0.0008", "contact.mu=0.1")
     rows = sweeps.sweep([other], tmp_path, retries=0)
     assert all("holds a run of another config" in r["error"] for r in rows)
+
+
+def test_a_member_stopped_by_a_guard_is_done_not_resumed(packing_file, tmp_path):
+    """A jammed member (stopped by the overlap guard after a checkpoint, which the run keeps)
+    is a result: a sweep run again does not resume it; an interrupted one (no summary) is."""
+    config = scan_config(packing_file, "run.checkpoint_every=1000", "run.max_overlap=1e-6")
+    rows = sweeps.sweep([config], tmp_path)
+    member = tmp_path / "scan_000" / rows[0]["folder"]
+    assert "overlap" in rows[0]["error"]
+    (member / "checkpoint.npz").write_bytes(b"")  # as if it had stopped after a checkpoint
+    assert sweeps.member_status(member, cfg.members(config)[0][1]) == "done"
+    (member / "summary.json").unlink()
+    assert sweeps.member_status(member, cfg.members(config)[0][1]) == "checkpoint"
