@@ -59,7 +59,8 @@ from . import config as cfg
 from . import neighbors as nl
 from . import analysis as analysis_mod
 from .contact import ContactParams
-from .lammps_data import read_data, write_data
+from .inputs import config_fingerprint
+from .lammps_data import write_data
 from .simulation import SimulationError, simulate
 from .state import State, System, replace
 from .systems import from_atoms, to_atoms
@@ -109,10 +110,13 @@ def step_count(config: dict) -> int:
 
 
 def initial_atoms(config: dict, progress=None):
-    """The atoms a config starts from: `packing.file`, or the packing it asks for."""
+    """The atoms a config starts from: `packing.file` (checked: `inputs.read_packing`), or the
+    packing it asks for."""
     path = config["packing"]["file"]
     if path:
-        return read_data(path), dict(source=str(path))
+        from .inputs import read_packing
+
+        return read_packing(path, config), dict(source=str(path))
     from .packing import make_packing
 
     atoms, record = make_packing(config, progress=progress)
@@ -559,13 +563,13 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     holds everything measured until then. `cfg.ConfigError` for a time step too large.
     """
     folder = Path(out_dir or config["output"]["dir"])
-    folder.mkdir(parents=True, exist_ok=True)
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     resuming = _resume and (folder / "checkpoint.npz").exists()
     if resuming:
         # the packing the run started from, not a new one
         config = dict(config, packing=dict(config["packing"], file=str(folder / "packing.data")))
     atoms, system, state, layout, params, source, warning = prepare_run(config, say)
+    folder.mkdir(parents=True, exist_ok=True)  # after the inputs passed their checks
     if warning:
         say(warning)
     dt = config["run"]["dt"]
@@ -659,7 +663,8 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
                 write_analyses(folder, config, samples, fields)
                 save_checkpoint(folder, state, lists,
                                 dict(steps_done=done, wall_time_s=wall, skin=skin,
-                                     n_grains=n_grains, source=source),
+                                     n_grains=n_grains, source=source,
+                                     config=config_fingerprint(config)),
                                 extra=fields.arrays() if fields is not None else None)
     except RunError as err:
         extra.update(write_analyses(folder, config, samples, fields))

@@ -13,3 +13,154 @@ from __future__ import annotations
 
 class InputError(ValueError):
     """An input file that cannot be used; the message names the file and the fault."""
+
+
+def read_packing(path, config: dict):
+    """The atoms of a config's `packing.file`, checked for what a run needs beyond the file's
+    format (`lammps_data.read_data` checks that): no pair overlapping beyond
+    `run.max_overlap` (the run's own guard would stop it at the first chunk, after the
+    compilation). Prints `velocity_note` to stderr when the file's velocities are not the
+    ones the run starts from.
+
+    **Returns:** the `AtomData`. **Raises:** `DataFileError` naming the file.
+    """
+    import sys
+
+    from .lammps_data import read_data
+
+    from .lammps_data import TYPE_INTRUDER, DataFileError
+
+    atoms = read_data(path)
+    intruders = int((atoms.types == TYPE_INTRUDER).sum())
+    if intruders > 1:
+        raise DataFileError(f"{path}: {intruders} atoms of type 3 (intruder); a run has at "
+                            "most one")
+    check_overlaps(atoms, str(path), config["run"]["max_overlap"])
+    note = velocity_note(atoms, str(path), config["grains"]["areal_density"],
+                         config["grains"]["inertia"])
+    if note:
+        print(note, file=sys.stderr, flush=True)
+    return atoms
+
+
+def check_overlaps(atoms, source: str, limit: float) -> None:
+    """Refuse atoms of which two that interact overlap by more than `limit` of the smaller
+    radius (the run's `run.max_overlap` guard; the intruder and wall disks never interact).
+
+    **Raises:** `DataFileError` naming `source`, the two atoms and the overlap.
+    """
+    import numpy as np
+
+    from .lammps_data import TYPE_INTRUDER, TYPE_WALL, DataFileError
+    from .packing import overlap_pairs
+
+    if atoms.n_atoms < 2:
+        return
+    i, j, rel = overlap_pairs(atoms)
+    t = np.asarray(atoms.types)
+    kinds = {(int(a), int(b)) for a, b in ((TYPE_INTRUDER, TYPE_WALL), (TYPE_WALL, TYPE_INTRUDER))}
+    interacting = np.array([(int(a), int(b)) not in kinds for a, b in zip(t[i], t[j],
+                                                                          strict=True)], bool)
+    rel = np.where(interacting, rel, 0.0)
+    if rel.size == 0 or rel.max() <= limit:
+        return
+    k = int(np.argmax(rel))
+    ids = np.asarray(atoms.ids)
+    raise DataFileError(
+        f"{source}: atoms {int(ids[i[k]])} and {int(ids[j[k]])} overlap by "
+        f"{100 * rel[k]:.3g}% of the smaller radius ({int(np.sum(rel > limit))} pairs beyond "
+        f"run.max_overlap = {100 * limit:g}%); the run would stop at its first step")
+
+
+def velocity_note(atoms, source: str, areal_density: float = 20.0,
+                  inertia: str = "disk") -> str:
+    """A one-line warning where a file's velocities are not the ones a run starts from.
+
+    `systems.from_atoms` replaces each lobe's velocity and spin by its dumbbell's rigid motion
+    (the mass-weighted mean velocity and the spin of the angular momentum) and puts wall disks
+    at rest; LAMMPS uses the file's values in its setup forces and keeps a wall's velocity in
+    every contact. Differences below 1e-9 of the fastest speed in the file are rounding. (The
+    intruder's velocity is `intruder.velocity` in both codes, `jaxgran.lammps.run_lammps`.)
+
+    **Returns:** the warning, or "" when the file's velocities are used as they are.
+    """
+    import numpy as np
+
+    from .lammps_data import TYPE_LOBE, TYPE_WALL
+    from .systems import from_atoms, to_atoms
+
+    t = np.asarray(atoms.types)
+    mask = (t == TYPE_LOBE) | (t == TYPE_WALL)
+    if not mask.any():
+        return ""
+    system, state, layout = from_atoms(atoms, areal_density, inertia)
+    used = to_atoms(state, system, layout, atoms.box)
+    order = np.argsort(np.asarray(atoms.ids))
+    radius = 0.5 * np.asarray(atoms.diameter)[order]
+    dv = np.hypot(*(used["velocity"] - np.asarray(atoms.velocity)[order]).T)
+    dw = np.abs(used["omega"] - np.asarray(atoms.omega)[order]) * radius  # as a rim speed
+    diff = np.where(mask[order], np.maximum(dv, dw), 0.0)
+    speed = np.hypot(*np.asarray(atoms.velocity).T)
+    scale = max(float(speed.max()), float((np.abs(atoms.omega) * 0.5 * atoms.diameter).max()))
+    off = diff > 1e-9 * scale
+    if not off.any():
+        return ""
+    lobes = int(np.sum(off & (t[order] == TYPE_LOBE)))
+    walls = int(np.sum(off & (t[order] == TYPE_WALL)))
+    return (f"warning: {source}: the velocities of {int(off.sum())} atoms ({lobes} dumbbell "
+            f"lobes, {walls} wall disks) are not used (largest difference {diff.max():.3g} m/s "
+            "of velocity or rim speed): a run starts lobes with their dumbbell's rigid motion "
+            "and walls at rest, while LAMMPS would use the file's values")
+
+
+def config_fingerprint(config: dict) -> str:
+    """A short hash of everything in a resolved config that decides a run's trajectory and
+    its analyses: every table but `[output]`, without `packing.file` and `packing.store`
+    (where the packing was read from; a resumed run reads its own copy). Stored in a
+    checkpoint, so that `resume` can refuse a checkpoint of another config."""
+    import hashlib
+
+    from .config import dumps
+
+    kept = {table: dict(keys) for table, keys in config.items() if table != "output"}
+    for key in ("file", "store"):
+        kept.get("packing", {}).pop(key, None)
+    return hashlib.sha256(dumps(kept).encode()).hexdigest()[:16]
+
+
+def check_checkpoint(folder, config: dict) -> None:
+    """Refuse a run folder's `checkpoint.npz` that cannot be resumed with its `config.toml`
+    and `packing.data`: unreadable, written by a run of another config (checkpoints carry
+    `config_fingerprint`; older ones without it are only checked for their size), for a
+    packing of another size, or past the run's end.
+
+    **Raises:** `InputError` naming the checkpoint.
+    """
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from .experiment import step_count
+    from .lammps_data import TYPE_DISK, TYPE_LOBE, read_data
+
+    path = Path(folder) / "checkpoint.npz"
+    try:
+        with np.load(path) as data:
+            info = json.loads(str(data["info"]))
+    except Exception as err:  # noqa: BLE001 - zip, pickle, json and key errors all mean one thing
+        raise InputError(f"{path} is not a readable checkpoint ({type(err).__name__}: "
+                         f"{err})") from None
+    if info.get("config", config_fingerprint(config)) != config_fingerprint(config):
+        raise InputError(f"{path} was written by a run of another config than "
+                         f"{Path(folder) / 'config.toml'}; it cannot be resumed here")
+    atoms = read_data(Path(folder) / "packing.data")
+    grains = int(np.sum(atoms.types == TYPE_DISK) + np.sum(atoms.types == TYPE_LOBE) // 2)
+    if info.get("n_grains") != grains:
+        raise InputError(f"{path} is of a packing of {info.get('n_grains')} grains, "
+                         f"{Path(folder) / 'packing.data'} has {grains}; it cannot be resumed "
+                         "here")
+    steps = step_count(config)
+    if not 0 < int(info.get("steps_done", -1)) < steps:
+        raise InputError(f"{path} is at step {info.get('steps_done')}, outside the run's "
+                         f"0 to {steps} steps")

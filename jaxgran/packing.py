@@ -243,6 +243,20 @@ def overlaps(atoms: AtomData) -> dict:
     grain-grain, grain-wall and grain-intruder pairs (0 when nothing overlaps), and `pairs`:
     the number of overlapping pairs.
     """
+    t = np.asarray(atoms.types)
+    i, j, rel = overlap_pairs(atoms)
+    wall = (t[i] == TYPE_WALL) | (t[j] == TYPE_WALL)
+    intruder = (t[i] == TYPE_INTRUDER) | (t[j] == TYPE_INTRUDER)
+    grain = ~wall & ~intruder
+    return dict(grain=float(rel[grain].max(initial=0)), wall=float(rel[wall].max(initial=0)),
+                intruder=float(rel[intruder].max(initial=0)), pairs=int(np.sum(rel > 0)))
+
+
+def overlap_pairs(atoms: AtomData):
+    """The pairs of atoms that overlap (the exemptions of `overlaps`).
+
+    **Returns:** `(i, j, rel)`: row indices of the two atoms and `xi / min(r_i, r_j)`.
+    """
     from scipy.spatial import cKDTree
 
     t = np.asarray(atoms.types)
@@ -269,12 +283,9 @@ def overlaps(atoms: AtomData) -> dict:
     mol = np.asarray(atoms.molecule)
     same_body = (mol[i] == mol[j]) & (mol[i] != 0)
     exempt = same_body | ((t[i] == TYPE_WALL) & (t[j] == TYPE_WALL))
-    rel = np.where(exempt | (xi <= 0), 0.0, xi / np.minimum(r[i], r[j]))
-    wall = (t[i] == TYPE_WALL) | (t[j] == TYPE_WALL)
-    intruder = (t[i] == TYPE_INTRUDER) | (t[j] == TYPE_INTRUDER)
-    grain = ~wall & ~intruder
-    return dict(grain=float(rel[grain].max(initial=0)), wall=float(rel[wall].max(initial=0)),
-                intruder=float(rel[intruder].max(initial=0)), pairs=int(np.sum(rel > 0)))
+    keep = ~exempt & (xi > 0)
+    i, j = i[keep], j[keep]
+    return i, j, xi[keep] / np.minimum(r[i], r[j])
 
 
 def insertion_height(lx: float, h: float, phi: float, insert_phi: float,
