@@ -143,13 +143,20 @@ def _place(tree, devices):
 def _prepare(states, systems, skin, lists=None, reallocate=False):
     """Lists for every member at its positions, one set of capacities, springs carried from
     `lists` (zero without them). `reallocate`: size new capacities (e.g. for a wider skin)
-    instead of keeping those of `lists`.
+    instead of keeping those of `lists`; lists whose cutoff is too short for `skin` are
+    reallocated too.
+
+    Every member's lists get jax-md's cutoff of the largest grain over all members
+    (`nl.grain_cutoff` of the stacked systems): the template is allocated on one member, and
+    with that member's own cutoff a member of larger grains would miss pairs.
 
     **Returns:** `(lists, states)`.
     """
     size = states.step.shape[0]
-    if lists is None or reallocate:
-        template = _broadcast(nl.allocate(_first(states), _first(systems), skin), size)
+    cutoff = nl.grain_cutoff(systems, skin)
+    if lists is None or reallocate or not nl.serves(lists, systems, skin):
+        template = _broadcast(nl.allocate(_first(states), _first(systems), skin,
+                                          cutoff=cutoff), size)
     else:
         template = lists
     new = _batch_fresh(template, states, systems, skin)
@@ -162,7 +169,8 @@ def _prepare(states, systems, skin, lists=None, reallocate=False):
         grown = nl.allocate(_member(states, k), _member(systems, k), skin,
                             intruder_capacity=2 * new.intruder_neighbors.shape[1],
                             capacity_multiplier=2.0 + 0.5 * attempt,
-                            pair_capacity=int(1.5 * new.pair_i.shape[1]) + 64)
+                            pair_capacity=int(1.5 * new.pair_i.shape[1]) + 64,
+                            cutoff=cutoff)
         new = _batch_fresh(_broadcast(grown, size), states, systems, skin)
     else:
         raise SimulationError("neighbor capacity overflow that reallocation cannot fix "

@@ -209,7 +209,8 @@ def drag_gradient(state: State, system: System, lists, params: ContactParams, dt
 def _check_lists(moved_sq: float, overflow: bool, skin: float) -> None:
     if overflow:
         raise ValueError("a rebuild inside the gradient window overflowed the lists' "
-                         "capacities: allocate the lists with more room")
+                         "capacities (or needed a larger cutoff than they were allocated "
+                         "with): allocate the lists with more room, at this skin")
     if moved_sq > (0.5 * skin) ** 2:
         raise ValueError(f"a particle moved {np.sqrt(moved_sq):.3g} m from a chunk's lists "
                          f"(more than skin/2 = {0.5 * skin:g} m), so contacts may have been "

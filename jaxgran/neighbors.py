@@ -16,6 +16,10 @@ Design (issue 2's traps):
   rebuild overflowed, is redone from its saved start (`simulation.py`).
 - *Springs belong to pairs.* `carry_springs` moves each spring to the slot of the same pair in
   the new lists.
+- *The cutoff the lists were built for.* jax-md's list functions are made for one cutoff at
+  `allocate` (`ContactLists.cutoff`); its `update` never proposes a pair beyond it. A rebuild
+  that needs more (a wider skin, or a batch member with larger grains) flags `overflow`, and
+  `simulation.prepare` allocates anew instead of rebuilding when it knows beforehand.
 - *Native rebuild on the CPU.* jax-md's `update` took 57 of the 65 ms of a rebuild at
   N = 33 122; `rebuild` on the CPU (float64) builds the same pair set with the C++ cell list of
   `native.half_list` (8 ms) and carries jax-md's list unchanged; `allocate` and every other
@@ -59,8 +63,11 @@ class ContactLists:
     intruder_m_eff: jax.Array  # [C]
     reference: jax.Array  # [n_mobile, 2] positions at the build
     intruder_reference: jax.Array  # [2]
-    overflow: jax.Array  # [] bool: some capacity was too small at the build
+    overflow: jax.Array  # [] bool: some capacity (or the cutoff) was too small at the build
     jaxmd: partition.NeighborList  # jax-md's list over all N disks (walls included)
+    #: jax-md's cutoff (m) these lists were allocated for: pairs up to `cutoff - 2 r_max` of
+    #: skin (static: it is baked into jax-md's functions)
+    cutoff: float = dataclasses.field(default=0.0, metadata=dict(static=True))
 
     @property
     def capacity(self) -> int:
@@ -76,6 +83,8 @@ def minimum_image(dx, dy, system: System):
 
 
 def grain_cutoff(system: System, skin: float) -> float:
+    """jax-md's one cutoff, `2 r_max + skin`, for a system (or a stacked batch of them: the
+    largest grain of every member)."""
     return 2.0 * float(np.max(np.asarray(system.radius))) + skin
 
 
@@ -133,10 +142,10 @@ def _box_coordinates(position, system: System):
     return jnp.stack([x, y], axis=-1)
 
 
-def _jaxmd_for(system: System, skin: float, capacity_multiplier: float = 1.3):
+def _jaxmd_for(system: System, cutoff: float, capacity_multiplier: float = 1.3):
     return _jaxmd_fns(
         float(system.lx), float(system.ly), bool(system.periodic_y),
-        grain_cutoff(system, skin), float(capacity_multiplier),
+        float(cutoff), float(capacity_multiplier),
         system.n_disks, system.n_bodies, system.n_mobile,
     )
 
@@ -177,19 +186,22 @@ def _pair_constants(pair_i, pair_j, intruder_neighbors, system: System):
 
 def allocate(state: State, system: System, skin: float, intruder_capacity: int | None = None,
              capacity_multiplier: float = 1.5, pair_capacity: int | None = None,
-             pair_multiplier: float = 1.2) -> ContactLists:
+             pair_multiplier: float = 1.2, cutoff: float | None = None) -> ContactLists:
     """Build lists with capacities sized from the current configuration (host side, eager).
 
     **Arguments:** the current `state`, the `system`, the `skin` (m), optional capacities for
     the intruder list (default: 1.5x the current count + 16) and for the pruned pair list
     (default: `pair_multiplier` x the current count + 64; always rounded up to a multiple of
-    `PAIR_ALIGNMENT`), and jax-md's capacity multiplier (its candidate list and cells).
+    `PAIR_ALIGNMENT`), jax-md's capacity multiplier (its candidate list and cells), and
+    jax-md's `cutoff` (default and least `grain_cutoff(system, skin)`; a batch passes the
+    largest over its members, `grain_cutoff(systems, skin)`).
 
     Every slot of the pair list is computed every step, padding included, so its headroom is
     kept small (1.2x measured 1.7x faster than 1.5x on a dense packing); an overflow costs a
     reallocation and one recompilation.
     """
-    fns = _jaxmd_for(system, skin, capacity_multiplier)
+    cutoff = max(grain_cutoff(system, skin), 0.0 if cutoff is None else float(cutoff))
+    fns = _jaxmd_for(system, cutoff, capacity_multiplier)
     position = state.particles.position
     nbrs = _same_cell_list_fns(fns, fns.allocate(_box_coordinates(position, system)))
     if intruder_capacity is None:
@@ -205,7 +217,7 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
         count = int(jnp.sum(_within_pair_cutoff(nbrs, position, system, skin)))
         pair_capacity = int(pair_multiplier * count) + 64
     return _finish(nbrs, state, system, skin, intruder_capacity,
-                   round_capacity(pair_capacity))
+                   round_capacity(pair_capacity), cutoff)
 
 
 #: pair capacities are multiples of this: on the CPU an odd capacity made the whole step 1.55x
@@ -273,7 +285,7 @@ def _compact(nbrs, position, system: System, skin, pair_capacity):
 
 
 def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
-            pair_capacity, pairs=None) -> ContactLists:
+            pair_capacity, cutoff, pairs=None) -> ContactLists:
     """The lists from jax-md's list `nbrs`, or from `pairs = (pair_i, pair_j, overflow)` built
     otherwise (then `nbrs` is carried along unchanged)."""
     position = state.particles.position
@@ -300,6 +312,7 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
         intruder_reference=state.intruder.position,
         overflow=intruder_overflow | pair_overflow,
         jaxmd=nbrs,
+        cutoff=float(cutoff),
     )
 
 
@@ -308,15 +321,20 @@ def rebuild(lists: ContactLists, state: State, system: System, skin: float) -> C
 
     On the CPU in float64 the grain pairs come from the native cell list (`native.half_list`,
     the same pair set; jax-md's list is then carried unchanged), elsewhere from jax-md's
-    `update`. Check `overflow` of the result: if set, some pair did not fit and the caller must
-    `allocate` larger lists.
+    `update`. Check `overflow` of the result: if set, some pair did not fit, or (jax-md path)
+    `skin` needs a larger cutoff than the lists were allocated for, and the caller must
+    `allocate` new lists.
     """
     position = state.particles.position
     capacity = lists.capacity
 
     def with_jaxmd(position, nbrs):
         nbrs = nbrs.update(_box_coordinates(position, system))
-        return _compact(nbrs, position, system, skin, capacity), nbrs
+        pair_i, pair_j, overflow = _compact(nbrs, position, system, skin, capacity)
+        # jax-md proposed nothing beyond the allocation's cutoff: pairs out to
+        # r_i + r_j + skin may be missing when that is shorter than 2 r_max + skin
+        short = 2.0 * jnp.max(system.radius) + skin > lists.cutoff
+        return (pair_i, pair_j, overflow | short), nbrs
 
     def on_cpu(position, nbrs):
         pair_i, pair_j, count = native.half_list(position, system, skin, capacity)
@@ -328,7 +346,13 @@ def rebuild(lists: ContactLists, state: State, system: System, skin: float) -> C
     else:
         pairs, nbrs = with_jaxmd(position, lists.jaxmd)
     return _finish(nbrs, state, system, skin, lists.intruder_neighbors.shape[0], capacity,
-                   pairs)
+                   lists.cutoff, pairs)
+
+
+def serves(lists: ContactLists, system: System, skin: float) -> bool:
+    """Whether `lists` were allocated with a cutoff that covers `skin` for `system` (host
+    side; for a stacked batch, every member)."""
+    return grain_cutoff(system, skin) <= lists.cutoff
 
 
 def carry_springs(old: ContactLists, new: ContactLists, springs: Springs) -> Springs:

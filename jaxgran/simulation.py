@@ -101,18 +101,24 @@ def may_outrun(moved: float, growth: float, skin: float) -> bool:
 def prepare(state: State, system: System, skin: float, lists=None):
     """Fresh lists at the state's positions, with the state's springs moved into their slots.
 
-    `lists=None` starts from scratch (the springs are zero). On overflow the lists are
-    reallocated larger, carrying the springs along, until everything fits.
+    `lists=None` starts from scratch (the springs are zero). Lists allocated for a smaller
+    cutoff than `skin` needs (`nl.serves`) are allocated anew, springs carried: jax-md's
+    rebuild would keep their cutoff and miss pairs. On overflow the lists are reallocated
+    larger, carrying the springs along, until everything fits.
 
     **Returns:** `(lists, state, reallocations)`.
     """
+    reallocations = 0
     if lists is None:
         # allocate builds the lists at these positions already: no rebuild needed
         new = nl.allocate(state, system, skin)
         new_state = replace(state, springs=nl.empty_springs(new))
+    elif not nl.serves(lists, system, skin):
+        new = nl.allocate(state, system, skin)
+        new_state = replace(state, springs=nl.carry_springs(lists, new, state.springs))
+        reallocations = 1
     else:
         new, new_state = _rebuild(lists, state, system, skin)
-    reallocations = 0
     while bool(new.overflow):
         reallocations += 1
         if reallocations > 8:

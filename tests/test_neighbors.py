@@ -1,0 +1,130 @@
+"""The jax-md path of the contact lists (every platform but the CPU; here forced as
+`JAXGRAN_NATIVE=off` does) never misses a pair: after a rebuild at a wider skin than the lists
+were allocated with, after a skin widening inside `simulate`, and for every member of a batch
+whose grains are larger than the first member's. The reference is the brute-force set of all
+pairs within their own cutoff `r_i + r_j + skin` (wall-wall and same-dumbbell pairs excluded,
+x periodic).
+"""
+
+import jax
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from jaxgran import batch, native
+from jaxgran import neighbors as nl
+from jaxgran.packing import random_insertion
+from jaxgran.simulation import default_skin, prepare
+from jaxgran.state import replace
+
+
+@pytest.fixture(autouse=True)
+def jax_path(monkeypatch):
+    """The jax-md rebuild and the JAX law, in freshly traced functions."""
+    monkeypatch.setattr(native, "available", lambda: False)
+    jax.clear_caches()
+    yield
+    jax.clear_caches()
+
+
+def loose(scale_disks=1.0, seed=1):
+    """A loose random packing (phi 0.45, ~100 grains) with its disks' diameters scaled."""
+    atoms = random_insertion(0.15, 0.06, 0.45, 0.5, intruder_diameter=0.02, seed=seed)
+    d = atoms.diameter * np.where(atoms.types == 1, scale_disks, 1.0)
+    return jg.from_atoms(atoms.replace(diameter=d))
+
+
+def all_pairs(position, system, skin) -> set:
+    """Every pair (i > j) within r_i + r_j + skin, by brute force."""
+    p, r = np.asarray(position), np.asarray(system.radius)
+    i, j = np.tril_indices(len(r), -1)
+    dx = p[i, 0] - p[j, 0]
+    dx -= system.lx * np.round(dx / system.lx)
+    dy = p[i, 1] - p[j, 1]
+    near = dx * dx + dy * dy < (r[i] + r[j] + skin) ** 2
+    walls = (i >= system.n_mobile) & (j >= system.n_mobile)
+    lobe = (i >= system.n_disks) & (i < system.n_mobile) & (j >= system.n_disks)
+    same_body = lobe & ((i - system.n_disks) // 2 == (j - system.n_disks) // 2)
+    keep = near & ~walls & ~same_body
+    return set(zip(i[keep].tolist(), j[keep].tolist(), strict=True))
+
+
+def listed(lists) -> set:
+    real = np.asarray(lists.candidate)
+    return set(zip(np.asarray(lists.pair_i)[real].tolist(),
+                   np.asarray(lists.pair_j)[real].tolist(), strict=True))
+
+
+def beyond(pairs, position, system, distance) -> int:
+    """How many of `pairs` are farther apart than `distance` (jax-md's old cutoff)."""
+    p = np.asarray(position)
+    n = 0
+    for i, j in pairs:
+        dx = p[i, 0] - p[j, 0]
+        dx -= system.lx * np.round(dx / system.lx)
+        n += np.hypot(dx, p[i, 1] - p[j, 1]) > distance
+    return n
+
+
+def test_a_rebuild_at_a_wider_skin_finds_every_pair():
+    system, state, _ = loose()
+    skin = default_skin(system)
+    lists = nl.allocate(state, system, skin)
+    state = replace(state, springs=nl.empty_springs(lists))
+    position = state.particles.position
+    assert listed(lists) == all_pairs(position, system, skin)
+    wide = 3 * skin
+    expected = all_pairs(position, system, wide)
+    # the case exists: pairs beyond the allocation's cutoff 2 r_max + skin
+    assert beyond(expected, position, system, lists.cutoff) > 0
+    # a bare rebuild cannot reach them, and says so
+    assert not nl.serves(lists, system, wide)
+    assert bool(jax.jit(lambda *a: nl.rebuild(*a, wide))(lists, state, system).overflow)
+    # the loop's rebuild allocates anew: every pair, springs carried
+    new, _, reallocations = prepare(state, system, wide, lists)
+    assert reallocations >= 1 and new.cutoff >= nl.grain_cutoff(system, wide)
+    assert listed(new) == expected
+
+
+def test_simulate_through_a_skin_widening_finds_every_pair():
+    system, state, _ = loose()
+    # every grain at 1 m/s moves 2e-5 m per sample of 10 steps: more than half of a 1e-5 m skin,
+    # so simulate widens the skin (1.5x at a time) until a sample fits
+    moving = np.zeros((system.n_particles, 2))
+    moving[: system.n_mobile] = (0.6, 0.8)
+    p = state.particles
+    state = replace(state, particles=replace(p, velocity=p.velocity + moving))
+    bodies = replace(state.bodies, velocity=state.bodies.velocity
+                     + moving[system.n_disks:system.n_mobile:2])
+    state = replace(state, bodies=bodies)
+    state, lists, _, info = jg.simulate(state, system, jg.ContactParams(), 2e-6, 40,
+                                        sample_every=10, skin=1e-5)
+    assert info.skin > 1e-5
+    at_build = np.vstack([np.asarray(lists.reference),
+                          np.asarray(state.particles.position)[system.n_mobile:]])
+    assert listed(lists) == all_pairs(at_build, system, info.skin)
+    # and lists passed on to a call at a wider skin than they were made for
+    wider = 4 * info.skin
+    _, again, _, _ = jg.simulate(state, system, jg.ContactParams(), 2e-6, 10, sample_every=10,
+                                 lists=lists, skin=wider)
+    at_build = np.vstack([np.asarray(again.reference),
+                          np.asarray(state.particles.position)[system.n_mobile:]])
+    assert listed(again) == all_pairs(at_build, system, wider)
+
+
+def test_every_batch_member_gets_the_cutoff_of_the_largest_grains():
+    # same particle counts; the second member's disks 1.2x larger than the first member's
+    members = [loose(), loose(scale_disks=1.2)]
+    assert members[0][0].n_particles == members[1][0].n_particles
+    systems = batch.stack([m[0] for m in members])
+    states = batch.stack([m[1] for m in members])
+    skin = default_skin(members[0][0])
+    lists, _ = batch._prepare(states, systems, skin)
+    assert lists.cutoff == nl.grain_cutoff(systems, skin) > nl.grain_cutoff(members[0][0], skin)
+    first_cutoff = nl.grain_cutoff(members[0][0], skin)
+    for k, (system, state, _) in enumerate(members):
+        position = state.particles.position
+        expected = all_pairs(position, system, skin)
+        if k == 1:  # pairs a cutoff of the first member's grains would not propose
+            assert beyond(expected, position, system, first_cutoff) > 0
+        assert listed(batch._member(lists, k)) == expected
