@@ -1,4 +1,5 @@
-"""What the analyses of SPEC §4 cost a run: sampled analyses and coarse-grained field frames.
+"""What the analyses of docs/observables.md cost a run: sampled analyses and coarse-grained
+field frames.
 
     python benchmarks/analysis_cost.py PACKING.data [--steps 20000] [--sample-every 100]
                                        [--fields-every 1000]

@@ -1,4 +1,5 @@
-"""Finite-size check of the drag (SPEC §3): the same physics in boxes of several sizes.
+"""Finite-size check of the drag (docs/model.md, finite size): the same physics in boxes of
+several sizes.
 
     python benchmarks/finite_size.py [--sizes 0.4x0.15,0.4x0.3,0.8x0.3] [--seeds 0]
         [--travel 0.1] [--set table.key=value ...] [--tag _name]

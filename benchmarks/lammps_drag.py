@@ -1,4 +1,5 @@
-"""The drag of a jaxgran run beside LAMMPS's on the same packing (SPEC §3's reference).
+"""The drag of a jaxgran run beside LAMMPS's on the same packing (LAMMPS, the reference of
+docs/model.md).
 
     python benchmarks/lammps_drag.py RUN_DIR [RUN_DIR ...] [--nprocs 1] [--bins 8]
 

@@ -3,8 +3,8 @@ dragged intruder, in JAX (float64 by default)."""
 
 import jax
 
-# Float64 by default (SPEC §1): at the paper's time step a grain moves ~5e-7 m per step near
-# |x| ~ 3 m, which float32 cannot resolve.
+# Float64 by default (docs/model.md, units): at the paper's time step a grain moves ~5e-7 m per
+# step near |x| ~ 3 m, which float32 cannot resolve.
 jax.config.update("jax_enable_x64", True)
 
 # JAXGRAN_CPU_THREADS: the cores XLA's CPU runtime may use, before its backend exists

@@ -1,5 +1,5 @@
-"""The paper's analyses of a run (SPEC §4, Sections III A-E): what is sampled, and how it is
-reduced to the figures' numbers.
+"""The paper's analyses of a run (docs/observables.md; the paper's Sections III A-E): what is
+sampled, and how it is reduced to the figures' numbers.
 
 Per sample (inside the jitted chunk, every `run.sample_every` steps, with the other samples;
 `observer`): the contacts of the step's last force evaluation are evaluated once
@@ -111,8 +111,9 @@ def wall_forces(contacts, position, system) -> dict:
 
     The force on a wall disk from a grain is minus the grain's pair force (`contacts.force`
     is on `i` from `j`). The walls' rows are the last `n_walls`; a wall disk above the mean
-    height of the wall disks belongs to the top wall. The outward normal is `+y` at the top, `-y` at the
-    bottom, so a compressed packing gives positive values on both walls.
+    height of the wall disks belongs to the top wall. The outward normal is `+y` at the top,
+    `-y` at the bottom, so a compressed packing gives positive values on both walls (see
+    docs/observables.md, wall normal forces).
 
     **Arguments:** `contacts` (`Contacts` of the state), `position` `[N, 2]`, `system`.
 

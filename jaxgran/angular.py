@@ -1,4 +1,5 @@
-"""Angular distributions of the contacts around the intruder (SPEC §4, the paper's Fig. 6).
+"""Angular distributions of the contacts around the intruder (docs/observables.md, angular
+distributions; the paper's Fig. 6).
 
 The angle `theta` of a contact is that of the grain's centre seen from the intruder's centre,
 measured from the direction of motion: 0 deg straight ahead, +-180 deg behind, positive on the

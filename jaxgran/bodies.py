@@ -1,4 +1,4 @@
-"""Rigid dumbbells: two lobes moving as one body (SPEC §1).
+"""Rigid dumbbells: two lobes moving as one body (docs/model.md, grains and integrator).
 
 The body is integrated (centre of mass and orientation) and its lobes are placed from it every
 step; lobe forces and torques are summed to the body with the lever arm of each lobe. The

@@ -1,5 +1,5 @@
-"""Glasser–Goldhirsch coarse-grained fields on a grid around the intruder (SPEC §4; the paper's
-Eq. 4–8), vectorized in JAX.
+"""Glasser–Goldhirsch coarse-grained fields on a grid around the intruder (docs/observables.md,
+coarse-grained fields; the paper's Eq. 4–8), vectorized in JAX.
 
 Kernel. A Gaussian of width `w`, cut at `c w` (`cutoff`, default 3) and renormalized so that
 the cut kernel still integrates to one over the plane:
@@ -37,8 +37,8 @@ lost inside it). The stencil size depends only on `w`, `c`, `h` (and `max_branch
 contacts), so each function compiles once for given static arguments. Memory and work are
 `O(N (2 s + 1)^2)`, `s ~ c w / h`, for all `N` particles (contacts), also those far from the
 grid, whose stencils are then dropped whole: where that matters, pass only those near the
-intruder (2 shared CPU cores, `w = 0.01`, `h = 0.005`: 20,000 particles 0.1 s; 40,000
-contacts with `max_branch = 0.025`, 441 stencil points each, 2.3 s).
+intruder (as `analysis.frame_fields` does; measured costs in benchmarks/RESULTS.md, "The
+paper's analyses").
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The contact law: LAMMPS `pair_style gran/hertz/history` with `dampflag = 1` (SPEC §1).
+"""The contact law: LAMMPS `pair_style gran/hertz/history` with `dampflag = 1` (docs/model.md,
+contact law).
 
 One vectorized kernel evaluates any batch of pairs `(i, j)` given as arrays of the same shape
 `[...]`. It returns the force and torques on `i` and the updated tangential spring; the force on

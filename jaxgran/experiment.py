@@ -1,4 +1,4 @@
-"""The drag experiment end to end (SPEC §3, §6): a config in, an output folder out.
+"""The drag experiment end to end (docs/observables.md): a config in, an output folder out.
 
     run(config, out_dir)   packing -> state -> segments of `simulate` -> output folder
     resume(out_dir)        continue an interrupted run from its last checkpoint
@@ -9,10 +9,11 @@ state, so a run resumed from the checkpoint written at a segment's end takes exa
 decisions as the uninterrupted run: the same lists, chunks and round-off, hence a
 bit-identical result on the same machine.
 
-Output folder (SPEC §6). Every file but two is written whole to a temporary name and renamed,
-so a kill at any moment leaves the previous version intact; `timeseries.csv` and
-`trajectory.dump` grow by appending whole rows and frames with one write each (a kill can at
-worst cut the last one short, and `resume` cuts both back to its checkpoint):
+Output folder (docs/observables.md, output files). Every file but two is written whole to a
+temporary name and renamed, so a kill at any moment leaves the previous version intact;
+`timeseries.csv` and `trajectory.dump` grow by appending whole rows and frames with one write
+each (a kill can at worst cut the last one short, and `resume` cuts both back to its
+checkpoint):
 
 - `config.toml`: the resolved config;
 - `summary.json`: `drag_mean`, `drag_err` (block averaging), `contacts_mean`, `velocity`,
@@ -406,7 +407,7 @@ def save_network(path: Path, network: dict) -> None:
 
 def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_s: float,
               extra: dict) -> dict:
-    """`summary.json` of SPEC §6 from the samples so far."""
+    """`summary.json` (docs/observables.md, output files) from the samples so far."""
     v = velocity_of(config)
     x = np.asarray(samples.get("x_intruder", []))
     keep = averaged(config, samples)

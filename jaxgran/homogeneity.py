@@ -1,5 +1,5 @@
 """Homogeneity of a packing: local area fraction on a grid and its profiles across and along
-the channel (SPEC §2, the paper's Section II).
+the channel (docs/packing.md, homogeneity check; the paper's Section II).
 
 How cells are counted (the paper fixes only the 0.01 m grid and the 2% tolerance):
 
@@ -22,7 +22,7 @@ How cells are counted (the paper fixes only the 0.01 m grid and the 2% tolerance
   area fraction of the whole tested region.
 
 The profile across y is the one that catches the depleted band along the intruder's path that
-fast wall compression produces (SPEC §2).
+fast wall compression produces (docs/packing.md, dense packings).
 """
 
 from __future__ import annotations
@@ -216,7 +216,8 @@ def check(atoms: AtomData, h: float, cell: float = 0.01, band: float = 0.05,
     `false_alarm` for the whole packing, from the scatter along the band). At the paper's size
     the noise is far below 2%, so this is the paper's test; in a small box a random packing's
     bands scatter by more than 2% and only a significant deviation (such as the depleted band
-    of SPEC §2) fails it. `within_tolerance` reports the literal 2% test as well.
+    of a wall-driven compression, docs/packing.md) fails it. `within_tolerance` reports the
+    literal 2% test as well.
 
     **Arguments:**
     - `atoms`: the packing; `h`: walls at `y = +-h` (m).

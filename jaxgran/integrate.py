@@ -149,7 +149,8 @@ def step(state: State, system: System, lists: ContactLists, params: ContactParam
 
 
 def measure(state: State, system: System, lists: ContactLists, dt):
-    """The per-sample observables of SPEC §6 (`timeseries.csv`), instantaneous after the step."""
+    """The per-sample observables (`timeseries.csv`, docs/observables.md), instantaneous after
+    the step."""
     return dict(
         step=state.step,
         t=state.step * dt,

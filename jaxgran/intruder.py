@@ -1,5 +1,6 @@
 """The intruder: a disk moved kinematically at constant velocity (no rotation), its contacts
-with the grains, the drag and the contact number (SPEC §1, §4).
+with the grains, the drag and the contact number (docs/model.md, intruder; docs/observables.md,
+drag and contact number).
 """
 
 from __future__ import annotations

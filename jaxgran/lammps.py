@@ -1,7 +1,7 @@
 """Running the same model in LAMMPS: input deck, subprocess runner, output parsers.
 
-The deck reproduces SPEC §1 with LAMMPS's own commands (checked against LAMMPS 22 Jul 2025,
-the ``lammps[mpi]`` wheel):
+The deck reproduces the model of docs/model.md with LAMMPS's own commands (checked against
+LAMMPS 22 Jul 2025, the ``lammps[mpi]`` wheel):
 
 * ``pair_style gran/hertz/history kn kt gamma_n gamma_t mu 1`` (dampflag 1);
 * disks: ``fix nve/sphere`` (``disc`` for the 1/2 inertia prefactor, else LAMMPS's 2/5);
@@ -230,7 +230,7 @@ def input_deck(model: LammpsModel, data_file: str, n_steps: int, dump_every: int
 
     L = []
     a = L.append
-    a("# LAMMPS input deck written by jaxgran.lammps (SPEC section 1 model)")
+    a("# LAMMPS input deck written by jaxgran.lammps (the model of docs/model.md)")
     a("units           si")
     a("dimension       2")
     a("atom_style      hybrid sphere molecular")

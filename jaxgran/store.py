@@ -8,7 +8,8 @@ the result) and the packing code's version (`PACKING_VERSION`, raised whenever t
 algorithm changes what it produces). The key is the SHA-256 of those values as canonical JSON.
 Each entry is two files in the store folder, written atomically:
 
-- `<key>.data`: the packing as a LAMMPS data file (SPEC §6), readable by LAMMPS and jaxgran;
+- `<key>.data`: the packing as a LAMMPS data file (docs/model.md, LAMMPS atoms), readable by
+  LAMMPS and jaxgran;
 - `<key>.json`: the parameters, the requested and the used seed (a retry uses the next seed),
   the code versions, the protocol's report and the homogeneity check.
 """

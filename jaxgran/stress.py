@@ -1,4 +1,5 @@
-"""Per-particle contact stress of every disk, lobe, wall disk and of the intruder (SPEC §4).
+"""Per-particle contact stress of every disk, lobe, wall disk and of the intruder
+(docs/observables.md, per-particle stress).
 
 Definitions (2D, SI). For a contact between particles `i` and `j` let `r_ij = x_i - x_j` (the
 minimum image in the periodic x direction) and `F_ij` the contact force on `i` from `j`
@@ -25,16 +26,17 @@ NULL pair` in 2D by `P = -sum_i tr(S_i) / (2 A_box)`, `A_box = Lx Ly` of the LAM
 tangential forces the tensor is not symmetric (its antisymmetric part is set by the contact
 torques).
 
-Contributions included: the contact (pair) forces only, which is SPEC §4's definition; compare
-with LAMMPS's `compute stress/atom NULL pair`, not with its default. Not included: the kinetic
-term `-m v (x) v` (`compute stress/atom`'s `ke` keyword, on by default) and the constraint
-virial of `fix rigid/small` (its `fix`/`virial` keywords, on by default): for each lobe
-rigid/small tallies `(1/2) x_unwrapped (x) f_constraint` (`FixRigidSmall::set_xv`, the force
-that keeps the body rigid times the lobe's *absolute* unwrapped position), which only makes
-sense summed over a body and over the box (the global pressure), not per lobe; the test checks
-that `NULL virial` differs from `NULL pair` on lobes only. Wall disks get their share of each
-grain-wall pair, as in LAMMPS (they are atoms there, `fix freeze` leaves the virial alone);
-the intruder gets its share of each intruder-grain pair and its own area `pi R^2`.
+Contributions included: the contact (pair) forces only, which is the definition of
+docs/observables.md; compare with LAMMPS's `compute stress/atom NULL pair`, not with its
+default. Not included: the kinetic term `-m v (x) v` (`compute stress/atom`'s `ke` keyword, on
+by default) and the constraint virial of `fix rigid/small` (its `fix`/`virial` keywords, on by
+default): for each lobe rigid/small tallies `(1/2) x_unwrapped (x) f_constraint`
+(`FixRigidSmall::set_xv`, the force that keeps the body rigid times the lobe's *absolute*
+unwrapped position), which only makes sense summed over a body and over the box (the global
+pressure), not per lobe; the test checks that `NULL virial` differs from `NULL pair` on lobes
+only. Wall disks get their share of each grain-wall pair, as in LAMMPS (they are atoms there,
+`fix freeze` leaves the virial alone); the intruder gets its share of each intruder-grain pair
+and its own area `pi R^2`.
 
 Which forces? `S_i` of a sampled state is that of the **last force evaluation of its step**,
 as LAMMPS's stress/atom at that timestep: positions `x(n)`, the half-step velocities
@@ -141,7 +143,7 @@ def per_particle_stress(state: State, system: System, lists: ContactLists,
 
     LAMMPS's sign convention (negative in compression; `T[..., a, b] = -(1/(2 A_i)) sum_j
     r_a F_b`), divided by each particle's own area: disks, lobes and wall disks by theirs, the
-    intruder by `pi R^2`. SPEC §4's scalar stress is `pressure_like(T)`. Jittable.
+    intruder by `pi R^2`. The scalar stress of docs/observables.md is `pressure_like(T)`. Jittable.
 
     **Arguments:** as `per_particle_virial`.
 
@@ -152,7 +154,7 @@ def per_particle_stress(state: State, system: System, lists: ContactLists,
 
 
 def pressure_like(sigma_tensor):
-    """SPEC §4's scalar stress `sigma = -tr(T) / 2`, positive in compression.
+    """The scalar stress `sigma = -tr(T) / 2` of docs/observables.md, positive in compression.
 
     **Arguments:** `sigma_tensor` `[..., 2, 2]` (e.g. `per_particle_stress(...)["grain"]`).
 

@@ -1,4 +1,5 @@
-"""The stress ahead of the intruder and its decline slope `sigma_s` (SPEC §4, Figs. 2b and 4).
+"""The stress ahead of the intruder and its decline slope `sigma_s` (docs/observables.md, stress
+profile; the paper's Figs. 2b and 4).
 
 Which grains. The disks and lobes (not walls) whose centres lie in the strip ahead of the
 intruder: `|lateral offset| <= D/2` from the line of motion through the intruder's centre, and
@@ -8,8 +9,9 @@ the front has a distance of about its radius). Bins are `[k b, (k + 1) b)` for
 `k = 0 .. n - 1`; grains beyond the last bin are not binned (they are still in the system's
 mean).
 
-Which stress. SPEC §4's per-particle scalar `sigma_i = (1/(4 A_i)) sum_j r_ij . F_ij`
-(`stress.pressure_like` of `stress.per_particle_stress`), each lobe with its own area.
+Which stress. The per-particle scalar of docs/observables.md,
+`sigma_i = (1/(4 A_i)) sum_j r_ij . F_ij` (`stress.pressure_like` of
+`stress.per_particle_stress`), each lobe with its own area.
 
 Time average. Per sample the sums `sum sigma_i` and counts of each bin are kept; the profile is
 `sum over samples of the sums / sum of the counts` (every grain-sample weighs the same), and the

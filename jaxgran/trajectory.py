@@ -1,4 +1,5 @@
-"""Trajectory frames in LAMMPS's text dump format (``dump custom``), for OVITO (SPEC §6).
+"""Trajectory frames in LAMMPS's text dump format (``dump custom``), for OVITO
+(docs/observables.md, output files).
 
 A frame is what LAMMPS's ``dump custom ... sort id`` writes::
 
@@ -54,9 +55,10 @@ Stress columns. ``c_stress[1]``, ``c_stress[2]``, ``c_stress[4]`` are exactly th
 stress x area, N m, negative in compression; `stress.per_particle_virial`), so a jaxgran dump
 and a LAMMPS dump of the same run agree column by column (checked in
 ``tests/test_trajectory.py``: LAMMPS writes a dump with these very column names, and the
-frame built here from the jaxgran state at the same step matches it). ``v_sigma`` is SPEC §4's
-scalar stress ``sigma_i = -(S_xx + S_yy)/(2 pi r_i^2)`` (N/m, positive in compression), what
-LAMMPS dumps for ``variable sigma atom -(c_stress[1]+c_stress[2])/(2*PI*radius*radius)``.
+frame built here from the jaxgran state at the same step matches it). ``v_sigma`` is the
+scalar stress of docs/observables.md, ``sigma_i = -(S_xx + S_yy)/(2 pi r_i^2)`` (N/m, positive
+in compression), what LAMMPS dumps for
+``variable sigma atom -(c_stress[1]+c_stress[2])/(2*PI*radius*radius)``.
 
 Writing. Floats are written as shortest round-trip decimals (a frame read back is bit-exact).
 `TrajectoryWriter` appends each frame to one file with a single ``os.write`` of the whole

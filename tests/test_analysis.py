@@ -1,5 +1,6 @@
-"""Known answers for the analyses of SPEC §4: angular bins, the stress profile and its slope,
-and the dumbbell contact types of Fig. 3; and their consistency on a real sampled state."""
+"""Known answers for the analyses of docs/observables.md: angular bins, the stress profile and
+its slope, and the dumbbell contact types of Fig. 3; and their consistency on a real sampled
+state."""
 
 import math
 import types

@@ -1,4 +1,4 @@
-"""The homogeneity check (SPEC §2): exact cell areas, known area fractions, a depleted band
+"""The homogeneity check (docs/packing.md): exact cell areas, known area fractions, a depleted band
 caught, random packings passed."""
 
 import numpy as np

@@ -104,7 +104,7 @@ def test_overlapping_disks_at_rest_give_the_hertz_tensor():
             area = np.pi * radius**2
             np.testing.assert_allclose(s_by_id[atom_id], s_pair, rtol=1e-12, atol=0)
             np.testing.assert_allclose(by_id[atom_id], s_pair / area, rtol=1e-12, atol=0)
-            # SPEC §4: sigma = (1/(4A)) r_ij . F_ij, positive in compression
+            # docs/observables.md: sigma = (1/(4A)) r_ij . F_ij, positive in compression
             sigma = float(stress.pressure_like(by_id[atom_id]))
             np.testing.assert_allclose(sigma, force * dist / (4 * area), rtol=1e-12)
             assert sigma > 0
