@@ -8,6 +8,11 @@
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
+
+Every foreseeable fault of an input (a config, a LAMMPS data file, a checkpoint, a run or scan
+folder: `config.ConfigError`, `inputs.InputError`) ends the command with one line on stderr
+that names the file and the fault, and exit status 2, before anything is compiled or written
+where the check allows (`jaxgran/inputs.py`). A run stopped by a guard exits with 1.
 """
 
 from __future__ import annotations
@@ -20,6 +25,17 @@ import numpy as np
 from .config import ConfigError
 from .config import describe as describe_config
 from .config import load as load_config
+from .inputs import InputError
+
+#: the input errors a command turns into one line and exit status 2
+INPUT_ERRORS = (ConfigError, InputError)
+
+
+def refuse(command: str, err: Exception):
+    """Print `err` as one line, `jaxgran COMMAND: ...`, on stderr and exit with status 2."""
+    text = "; ".join(line.strip() for line in str(err).splitlines() if line.strip())
+    print(f"jaxgran {command}: {text}", file=sys.stderr, flush=True)
+    raise SystemExit(2)
 
 
 def _say(quiet):
@@ -77,15 +93,20 @@ def scan(config: dict, args) -> int:
     return 1 if any(row["error"] for row in rows) else 0
 
 
-def sweep(args, parser) -> int:
+def sweep(args) -> int:
+    from .inputs import read_packing
+    from .sweeps import plan
     from .sweeps import sweep as run_sweep
 
-    try:
-        configs = [load_config(path, args.set) for path in args.configs]
-        rows = run_sweep(configs, args.out, cluster=args.cluster, retries=args.retries,
-                         workers=args.workers, jobs=args.jobs)
-    except ConfigError as err:
-        parser.error(str(err))
+    # every scan's config, members and packing file checked here: inside the sweep a fault
+    # would only be a failed row of sweep.csv
+    configs = [load_config(path, args.set) for path in args.configs]
+    for config in configs:
+        plan(config)
+        if config["packing"]["file"]:
+            read_packing(config["packing"]["file"], config, warn=False)
+    rows = run_sweep(configs, args.out, cluster=args.cluster, retries=args.retries,
+                     workers=args.workers, jobs=args.jobs)
     failed = [row for row in rows if row.get("error")]
     print(f"{len(rows)} members in {len(args.configs)} scans, {len(failed)} failed; table "
           f"{args.out}/sweep.csv")
@@ -120,16 +141,33 @@ def sens(config: dict, args) -> int:
 
 
 def resume(args) -> int:
+    from pathlib import Path
+
     from .experiment import RunError
     from .experiment import resume as resume_experiment
+    from .inputs import check_checkpoint
 
+    folder = Path(args.dir)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such folder")
+    if (folder / "config.toml").exists() and (folder / "checkpoint.npz").exists():
+        check_checkpoint(folder, load_config(folder / "config.toml"))
     try:
         summary = resume_experiment(args.dir, quiet=args.quiet)
-    except (RunError, ConfigError) as err:
+    except RunError as err:
         print(f"jaxgran resume: {err}", file=sys.stderr)
         return 1
     _print_summary(summary)
     return 0
+
+
+def _writable(path: str, what: str) -> None:
+    """Refuse an output file whose folder does not exist (before the packing is made)."""
+    from pathlib import Path
+
+    parent = Path(path).expanduser().resolve().parent
+    if not parent.is_dir():
+        raise InputError(f"{path}: {what}'s folder {parent} does not exist")
 
 
 def pack(config: dict, args) -> int:
@@ -137,6 +175,9 @@ def pack(config: dict, args) -> int:
     from .lammps_data import write_data
     from .packing import make_packing
 
+    _writable(args.out, "--out")
+    if args.picture:
+        _writable(args.picture, "--picture")
     say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
     try:
         atoms, record = make_packing(config, progress=say, use_store=not args.no_store)
@@ -239,38 +280,47 @@ def main(argv=None) -> int:
     p.add_argument("--no-store", action="store_true",
                    help="neither read nor write the packing store")
     args = parser.parse_args(argv)
+    try:
+        return _dispatch(args)
+    except INPUT_ERRORS as err:
+        refuse(args.command, err)
+
+
+def _plot(args) -> int:
+    from .experiment import plot
+    from .inputs import check_plot_folder
+
+    check_plot_folder(args.dir)  # a scan folder's members all there before anything is drawn
+    for path in plot(args.dir):
+        print(path)
+    return 0
+
+
+def _dispatch(args) -> int:
+    """Run the command; input errors propagate to `main` (one line, exit status 2)."""
     if args.command == "sweep":
-        return sweep(args, parser)
+        return sweep(args)
     if args.command == "resume":
         return resume(args)
     if args.command == "plot":
-        from .experiment import plot
+        return _plot(args)
+    # configs are validated here, before anything is built or compiled; a packing file is
+    # read and checked before the first compilation (experiment.initial_atoms)
+    config = load_config(args.config, args.set)
+    if args.command == "run":
+        from .experiment import check_config
 
-        try:
-            for path in plot(args.dir):
-                print(path)
-        except ConfigError as err:
-            parser.error(str(err))
-        return 0
-    # configs are validated here, before anything is built or compiled
-    try:
-        config = load_config(args.config, args.set)
-        if args.command == "run":
-            from .experiment import check_config
+        check_config(config)  # a velocity list, a time step too large: refused here
+    if args.command == "scan":
+        from .sweeps import plan
 
-            check_config(config)  # a velocity list, a time step too large: refused here
-        if args.command == "scan":
-            from .sweeps import plan
+        plan(config)  # every member checked as a run's config
+    if args.command == "sens":
+        from .experiment import check_config
+        from .sensitivity import parse_wrt
 
-            plan(config)  # every member checked as a run's config
-        if args.command == "sens":
-            from .experiment import check_config
-            from .sensitivity import parse_wrt
-
-            parse_wrt(args.wrt)
-            check_config(config)
-    except ConfigError as err:
-        parser.error(str(err))
+        parse_wrt(args.wrt)
+        check_config(config)
     if args.command == "scan":
         return scan(config, args)
     if args.command == "sens":

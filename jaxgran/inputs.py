@@ -15,12 +15,12 @@ class InputError(ValueError):
     """An input file that cannot be used; the message names the file and the fault."""
 
 
-def read_packing(path, config: dict):
+def read_packing(path, config: dict, warn: bool = True):
     """The atoms of a config's `packing.file`, checked for what a run needs beyond the file's
     format (`lammps_data.read_data` checks that): no pair overlapping beyond
     `run.max_overlap` (the run's own guard would stop it at the first chunk, after the
-    compilation). Prints `velocity_note` to stderr when the file's velocities are not the
-    ones the run starts from.
+    compilation). Prints `velocity_note` to stderr (with `warn`) when the file's velocities
+    are not the ones the run starts from.
 
     **Returns:** the `AtomData`. **Raises:** `DataFileError` naming the file.
     """
@@ -36,6 +36,8 @@ def read_packing(path, config: dict):
         raise DataFileError(f"{path}: {intruders} atoms of type 3 (intruder); a run has at "
                             "most one")
     check_overlaps(atoms, str(path), config["run"]["max_overlap"])
+    if not warn:
+        return atoms
     note = velocity_note(atoms, str(path), config["grains"]["areal_density"],
                          config["grains"]["inertia"])
     if note:
@@ -65,9 +67,9 @@ def check_overlaps(atoms, source: str, limit: float) -> None:
     if rel.size == 0 or rel.max() <= limit:
         return
     k = int(np.argmax(rel))
-    ids = np.asarray(atoms.ids)
+    first, second = sorted((int(atoms.ids[i[k]]), int(atoms.ids[j[k]])))
     raise DataFileError(
-        f"{source}: atoms {int(ids[i[k]])} and {int(ids[j[k]])} overlap by "
+        f"{source}: atoms {first} and {second} overlap by "
         f"{100 * rel[k]:.3g}% of the smaller radius ({int(np.sum(rel > limit))} pairs beyond "
         f"run.max_overlap = {100 * limit:g}%); the run would stop at its first step")
 
@@ -164,3 +166,36 @@ def check_checkpoint(folder, config: dict) -> None:
     if not 0 < int(info.get("steps_done", -1)) < steps:
         raise InputError(f"{path} is at step {info.get('steps_done')}, outside the run's "
                          f"0 to {steps} steps")
+
+
+def check_plot_folder(folder) -> None:
+    """Refuse a folder `jaxgran plot` cannot draw: missing; a scan folder (`scan.csv`) whose
+    table or `scan.json` cannot be read, or a member folder it lists that is missing; a run
+    folder without its `config.toml`.
+
+    **Raises:** `InputError` naming the folder or file.
+    """
+    import csv
+    import json
+    from pathlib import Path
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: no such folder")
+    if not (folder / "scan.csv").exists():
+        if (folder / "timeseries.csv").exists() and not (folder / "config.toml").exists():
+            raise InputError(f"{folder} holds a run's timeseries.csv but no config.toml")
+        return
+    try:
+        with open(folder / "scan.csv", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        json.loads((folder / "scan.json").read_text())
+    except (OSError, UnicodeDecodeError, csv.Error, ValueError) as err:
+        raise InputError(f"{folder} is not a readable scan folder ({err})") from None
+    for number, row in enumerate(rows, start=1):
+        name = row.get("folder")
+        if not name:
+            raise InputError(f"{folder / 'scan.csv'}: row {number} names no member folder")
+        if not (folder / name).is_dir():
+            raise InputError(f"{folder / 'scan.csv'} lists member {name}, which is missing "
+                             f"from {folder}")

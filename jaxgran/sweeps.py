@@ -115,9 +115,9 @@ def scan(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     members = plan(config)
     folder = Path(out_dir or config["output"]["dir"])
-    folder.mkdir(parents=True, exist_ok=True)
     chosen = list(range(len(members))) if only is None else list(only)
     prepared = _prepare([members[k] for k in chosen], say)
+    folder.mkdir(parents=True, exist_ok=True)  # after the packing files passed their checks
     groups = group_members(prepared)
     say(f"jaxgran scan: {len(prepared)} members in {len(groups)} batch(es) -> {folder}")
     rows: list[dict | None] = [None] * len(prepared)
