@@ -1,8 +1,10 @@
 """jaxgran against LAMMPS on identical inputs (the `lmp` of `lammps[mpi]`, run by the tests).
 
 LAMMPS's model: gran/hertz/history (dampflag 1), nve/sphere disks, rigid/small dumbbells,
-frozen wall disks, fix move intruder, 2/5 inertia (its default), so jaxgran runs with
-`inertia="sphere"` here.
+frozen wall disks, fix move intruder. Its default inertia is the sphere's 2/5 m r^2
+(jaxgran's `inertia="sphere"`); jaxgran's default, the disk's 1/2 m r^2, is `nve/sphere disc`
+for disks and, for dumbbells, the body inertias `jaxgran.lammps` writes into rigid/small's
+infile (rigid/small itself has no disc option). Tests with dumbbells run both.
 """
 
 import numpy as np
@@ -21,15 +23,16 @@ pytestmark = [
 DT = 2e-6
 
 
-def both(atoms, n_steps, mu=0.5, velocity=0.0, dump_every=None, sample_every=None):
-    """Run the same atoms in LAMMPS and in jaxgran; return (lammps result, jaxgran final
-    per-atom arrays sorted by id, jaxgran samples)."""
+def both(atoms, n_steps, mu=0.5, velocity=0.0, dump_every=None, sample_every=None,
+         inertia="sphere"):
+    """Run the same atoms in LAMMPS and in jaxgran, with the `inertia` prefactor; return
+    (lammps result, jaxgran final per-atom arrays sorted by id, jaxgran samples)."""
     params = jg.ContactParams(mu=mu)
     model = LammpsModel(kn=params.kn, kt=params.kt, gamma_n=params.gamma_n,
-                        gamma_t=params.gamma_t, mu=mu, dt=DT, inertia="sphere",
+                        gamma_t=params.gamma_t, mu=mu, dt=DT, inertia=inertia,
                         intruder_velocity=velocity)
     ref = run_lammps(atoms, model, n_steps, dump_every=dump_every or n_steps)
-    system, state, layout = jg.from_atoms(atoms, inertia="sphere", intruder_velocity=velocity)
+    system, state, layout = jg.from_atoms(atoms, inertia=inertia, intruder_velocity=velocity)
     final, _, samples, _ = jg.simulate(state, system, params, DT, n_steps,
                                        sample_every=sample_every or n_steps)
     return ref, jg.to_atoms(final, system, layout, atoms.box), samples
@@ -74,7 +77,8 @@ def test_oblique_frictional_disk_collision():
     check_final_state(ref, ours)
 
 
-def test_dumbbell_disk_collision():
+@pytest.mark.parametrize("inertia", ["sphere", "disk"])
+def test_dumbbell_disk_collision(inertia):
     # a spinning dumbbell hit off-centre by a disk
     d = 0.0072
     atoms = atoms_from([
@@ -82,8 +86,10 @@ def test_dumbbell_disk_collision():
         (2, 1, -0.002 + d * np.cos(0.4), 0.0005 + d * np.sin(0.4), d, 0.05, 0.0, 0.0),
         (1, 3, 0.0135, -0.004, 0.0102, -0.4, 0.1, 3.0),
     ])
-    ref, ours, _ = both(atoms, 500)
-    assert np.max(np.abs(ref.frames["omega"][-1])) > 1.0  # the dumbbell was set turning
+    # the disk reaches the dumbbell after about 3000 steps (within 500, as this test once
+    # ran, nothing touched); at the end the two inertias differ by 7% in velocity
+    ref, ours, _ = both(atoms, 5000, sample_every=100, inertia=inertia)
+    assert np.min(np.abs(ref.frames["omega"][-1][:2])) > 1.0  # the dumbbell was set turning
     check_final_state(ref, ours)
 
 
@@ -96,12 +102,13 @@ def test_grain_wall_collision():
     check_final_state(ref, ours)
 
 
-def test_dense_mixture_with_moving_intruder_tracks_lammps():
+@pytest.mark.parametrize("inertia", ["sphere", "disk"])
+def test_dense_mixture_with_moving_intruder_tracks_lammps(inertia):
     # ~2700 grains (half dumbbells) on a lattice, squeezed towards the intruder's path by a
     # converging flow while the intruder moves at 1 m/s: many frictional contacts
     atoms = squeezed_mixture(intruder_velocity=1.0)
     n_steps = 3000
-    ref, ours, samples = both(atoms, n_steps, velocity=1.0, sample_every=1)
+    ref, ours, samples = both(atoms, n_steps, velocity=1.0, sample_every=1, inertia=inertia)
     fx_ref = ref.intruder_force[1:, 0]
     assert np.count_nonzero(fx_ref) > 300  # the intruder was in contact for many steps
     scale = np.max(np.abs(fx_ref))
