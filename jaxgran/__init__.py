@@ -12,6 +12,11 @@ from . import threads as _threads  # noqa: E402
 
 _threads.from_environment()
 
+# JAX's persistent compilation cache (JAXGRAN_COMPILATION_CACHE), before jax-md compiles
+from . import compile_cache as _compile_cache  # noqa: E402
+
+_compile_cache.from_environment()
+
 from .contact import ContactParams, hertz_history  # noqa: E402
 from .lammps_data import AtomData, read_data, write_data  # noqa: E402
 from .simulation import RunInfo, SimulationError, simulate  # noqa: E402
