@@ -73,9 +73,10 @@ def _i(default, low=None, high=None, doc="", **kw):
 #: The defaults are the paper's model (contact law, grains, time step) on a small system that
 #: `jaxgran run` makes and runs in a few minutes on a laptop: about 555 grains (half of them
 #: dumbbells) at phi = 0.77 in a 0.3 m x 0.19 m channel, an intruder of 3 cm moved 5 cm at
-#: 0.25 m/s (0.7 +- 0.2 N of drag, one grain touching it). It shows the mechanics, not the
-#: paper's numbers (SPEC §3): at phi = 0.8 this box jams (a plug spans intruder and walls and
-#: the run stops on the overlap guard), at 0.7 the intruder is mostly free.
+#: 0.25 m/s (1.5 +- 0.6 N of drag over packings, one or two grains touching it; README, "A
+#: first run"). It shows the mechanics, not the paper's numbers (SPEC §3): at phi = 0.8 this
+#: box jams (a plug spans intruder and walls and the run stops on the overlap guard), at 0.7
+#: the intruder is mostly free.
 SCHEMA: dict[str, dict[str, Key]] = {
     "system": {
         # random packings of these grains jam near 0.84-0.87: beyond 0.88 compression cannot go
