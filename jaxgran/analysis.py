@@ -249,6 +249,32 @@ def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, g
                 missed=(jnp.sum(near & grain) > n_particles) | (jnp.sum(near_pair) > n_pairs))
 
 
+def _capacities(system, fields: FieldSpec, grid: cg.Grid, reach: float,
+                n_pair_slots: int) -> tuple[int, int]:
+    """Selection sizes that hold every particle and touching pair that can reach the grid,
+    from geometry alone, so that they are the same at every frame of a run (one
+    compilation) and on a resumed run.
+
+    Particles: the square of half-width `reach` (`_near`), widened by the largest radius,
+    holds at most its area over the smallest particle's (grains do not overlap beyond a few
+    percent of a radius; 10% margin), and never more than the system has. Pairs: a
+    touching pair with its first particle in that square joins two disks of a planar
+    contact graph whose vertices lie in the square widened by one more diameter; a planar
+    graph of V vertices has at most 3V edges.
+    """
+    radius = np.asarray(system.radius)
+    r_min, r_max = float(np.min(radius)), float(np.max(radius))
+    height = system.ly if not system.periodic_y else np.inf
+
+    def holds(half_width):
+        area = min(2 * half_width, system.lx) * min(2 * half_width, height)
+        return int(1.1 * area / (math.pi * r_min**2)) + 16
+
+    n_particles = min(holds(reach + r_max), system.n_mobile)
+    n_pairs = min(3 * holds(reach + 3 * r_max), n_pair_slots)
+    return max(n_particles, 1), max(n_pairs, 1)
+
+
 def _bucket(count: int) -> int:
     """A selection size for `count` entries: 1.1 count rounded up to a quarter of its power of
     two (at most ~35% padding, few distinct sizes so few compilations)."""
@@ -265,8 +291,9 @@ def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=Non
     Area fraction and momentum density from the disks and lobes (not walls, not the
     intruder); the contact stress from every touching pair (grain-grain, grain-wall and
     grain-intruder), with the forces of the step's last evaluation. Only the particles and
-    pairs that can reach the grid are evaluated; their number is counted first and the
-    selection sized from it (`_bucket`), so none is left out.
+    pairs that can reach the grid are evaluated, selected into arrays sized by a geometric
+    bound (`_capacities`: the same at every frame, so a run compiles this once); a frame that
+    exceeded it would be redone with sizes from its own counts, so none is left out.
 
     **Returns:** dict of numpy arrays `area_fraction [m, n]`, `momentum [m, n, 2]`,
     `stress [m, n, 2, 2]`. **Raises:** `RuntimeError` when a touching pair was longer than
@@ -275,11 +302,18 @@ def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=Non
     grid = cg.grid(fields.radius, fields.spacing)
     r_max = _max_radius(system)
     origin = state.intruder.position if origin is None else jnp.asarray(origin)
-    n_particles, n_pairs = (int(v) for v in _near_counts(state, system, lists, origin, fields,
-                                                          grid, 2 * r_max))
+    reach = _reaches(grid, fields, 2 * r_max)
+    n_particles, n_pairs = _capacities(system, fields, grid, reach, int(lists.pair_i.shape[0]))
     out = _frame_fields(state, system, lists, params, dt, origin, fields, grid, 2 * r_max,
-                        r_max + float(system.intruder_radius), _bucket(n_particles),
-                        _bucket(n_pairs))
+                        r_max + float(system.intruder_radius), n_particles, n_pairs)
+    if bool(out["missed"]):
+        # more than the geometric bound (grains overlapping far beyond a run's guard): size
+        # the selection from the counts of this frame instead (another compilation)
+        counted = (int(v) for v in _near_counts(state, system, lists, origin, fields, grid,
+                                                2 * r_max))
+        out = _frame_fields(state, system, lists, params, dt, origin, fields, grid, 2 * r_max,
+                            r_max + float(system.intruder_radius),
+                            *(_bucket(c) for c in counted))
     if int(out["too_long"]) or bool(out["missed"]):
         raise RuntimeError(f"coarse-graining: {int(out['too_long'])} touching pairs longer "
                            "than the stencil covers, or particles or pairs beyond the "
