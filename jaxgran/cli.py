@@ -12,7 +12,7 @@
 Every foreseeable fault of an input (a config, a LAMMPS data file, a checkpoint, a run or scan
 folder: `config.ConfigError`, `inputs.InputError`) ends the command with one line on stderr
 that names the file and the fault, and exit status 2, before anything is compiled or written
-where the check allows (`jaxgran/inputs.py`). A run stopped by a guard exits with 1.
+where the check allows (`jaxgran/study/inputs.py`). A run stopped by a guard exits with 1.
 """
 
 from __future__ import annotations
@@ -22,10 +22,10 @@ import sys
 
 import numpy as np
 
-from .config import ConfigError
-from .config import describe as describe_config
-from .config import load as load_config
-from .inputs import InputError
+from .study.config import ConfigError
+from .study.config import describe as describe_config
+from .study.config import load as load_config
+from .study.inputs import InputError
 
 #: the input errors a command turns into one line and exit status 2
 INPUT_ERRORS = (ConfigError, InputError)
@@ -51,9 +51,9 @@ def _print_summary(summary: dict) -> None:
 
 
 def run(config: dict, args) -> int:
-    from .compression import PackingError
-    from .experiment import RunError
-    from .experiment import run as run_experiment
+    from .packing.compression import PackingError
+    from .study.experiment import RunError
+    from .study.experiment import run as run_experiment
 
     try:
         summary = run_experiment(config, args.out, quiet=args.quiet)
@@ -69,8 +69,8 @@ def run(config: dict, args) -> int:
 
 
 def scan(config: dict, args) -> int:
-    from .compression import PackingError
-    from .sweeps import scan as run_scan
+    from .packing.compression import PackingError
+    from .study.scans import scan as run_scan
 
     try:
         rows = run_scan(config, args.out, quiet=args.quiet)
@@ -94,9 +94,9 @@ def scan(config: dict, args) -> int:
 
 
 def sweep(args) -> int:
-    from .inputs import read_packing
-    from .sweeps import plan
-    from .sweeps import sweep as run_sweep
+    from .study.inputs import read_packing
+    from .study.scans import plan
+    from .study.scans import sweep as run_sweep
 
     # every scan's config, members and packing file checked here: inside the sweep a fault
     # would only be a failed row of sweep.csv
@@ -116,8 +116,8 @@ def sweep(args) -> int:
 
 
 def sens(config: dict, args) -> int:
-    from .compression import PackingError
-    from .sensitivity import sensitivity
+    from .packing.compression import PackingError
+    from .study.sensitivity import sensitivity
 
     try:
         result = sensitivity(config, args.wrt, args.out, windows=args.windows,
@@ -143,9 +143,9 @@ def sens(config: dict, args) -> int:
 def resume(args) -> int:
     from pathlib import Path
 
-    from .experiment import RunError
-    from .experiment import resume as resume_experiment
-    from .inputs import check_checkpoint
+    from .study.experiment import RunError
+    from .study.experiment import resume as resume_experiment
+    from .study.inputs import check_checkpoint
 
     folder = Path(args.dir)
     if not folder.is_dir():
@@ -171,8 +171,8 @@ def _writable(path: str, what: str) -> None:
 
 
 def pack(config: dict, args) -> int:
-    from .compression import PackingError
-    from .lammps_data import write_data
+    from .packing.compression import PackingError
+    from .io.lammps_data import write_data
     from .packing import make_packing
 
     _writable(args.out, "--out")
@@ -191,7 +191,7 @@ def pack(config: dict, args) -> int:
     print(f"{args.out}: {grains} grains, phi = {record['phi']:.5f}, seed {record['seed']}, "
           f"{source}; {record['homogeneity']['message']}")
     if args.picture:
-        from .plots import save_packing_figure
+        from .report.packing_picture import save_packing_figure
 
         save_packing_figure(atoms, args.picture)
     return 0
@@ -287,8 +287,8 @@ def main(argv=None) -> int:
 
 
 def _plot(args) -> int:
-    from .experiment import plot
-    from .inputs import check_plot_folder
+    from .study.experiment import plot
+    from .study.inputs import check_plot_folder
 
     check_plot_folder(args.dir)  # a scan folder's members all there before anything is drawn
     for path in plot(args.dir):
@@ -308,16 +308,16 @@ def _dispatch(args) -> int:
     # read and checked before the first compilation (experiment.initial_atoms)
     config = load_config(args.config, args.set)
     if args.command == "run":
-        from .experiment import check_config
+        from .study.experiment import check_config
 
         check_config(config)  # a velocity list, a time step too large: refused here
     if args.command == "scan":
-        from .sweeps import plan
+        from .study.scans import plan
 
         plan(config)  # every member checked as a run's config
     if args.command == "sens":
-        from .experiment import check_config
-        from .sensitivity import parse_wrt
+        from .study.experiment import check_config
+        from .study.sensitivity import parse_wrt
 
         parse_wrt(args.wrt)
         check_config(config)

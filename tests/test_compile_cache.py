@@ -1,4 +1,4 @@
-"""JAX's persistent compilation cache (jaxgran/compile_cache.py): on by default in jaxgran's
+"""JAX's persistent compilation cache (jaxgran/process/compile_cache.py): on by default in jaxgran's
 cache folder, a path or `off` from JAXGRAN_COMPILATION_CACHE, the user's own setting kept, and
 a second process that loads the cached programs gets bit-identical results."""
 

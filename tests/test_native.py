@@ -1,8 +1,8 @@
-"""The native CPU kernels (`jaxgran/native.py`, `jaxgran/csrc/hertz_pairs.cc`) against what
-they replace: the force kernel against the JAX contact law (same forces, torques and springs to
-rounding on states with sliding, sticking, wall and dumbbell contacts, in both box kinds and
-both spring modes; its gradient and its `vmap`), the cell-list rebuild against jax-md's list
-(the same pair set, overflow reported), and the `JAXGRAN_NATIVE` switch."""
+"""The native CPU kernels (`jaxgran/core/native.py`, `jaxgran/core/csrc/hertz_pairs.cc`)
+against what they replace: the force kernel against the JAX contact law (same forces, torques
+and springs to rounding on states with sliding, sticking, wall and dumbbell contacts, in both
+box kinds and both spring modes; its gradient and its `vmap`), the cell-list rebuild against
+jax-md's list (the same pair set, overflow reported), and the `JAXGRAN_NATIVE` switch."""
 
 import os
 import shutil

@@ -44,16 +44,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import bodies as rigid
-from .contact import ContactParams
-from .lammps_data import AtomData
-from .neighbors import ContactLists
-from .observables import largest_overlap
-from .integrate import step
-from .neighbors import max_displacement_sq
-from .simulation import _evaluate, default_skin, prepare, simulate
-from .state import State, System, kinetic_energy, replace
-from .systems import WALL_DIAMETER, from_atoms, to_atoms
+from ..core import bodies as rigid
+from ..core.contact import ContactParams
+from ..io.lammps_data import AtomData
+from ..core.neighbors import ContactLists
+from ..core.observables import largest_overlap
+from ..core.integrate import step
+from ..core.neighbors import max_displacement_sq
+from ..engine.simulation import _evaluate, default_skin, prepare, simulate
+from ..core.state import State, System, kinetic_energy, replace
+from ..io.systems import WALL_DIAMETER, from_atoms, to_atoms
 
 #: the paper's relaxation threshold, 1e-9 J for 188 000 grains, per grain
 PAPER_KE_PER_GRAIN = 1e-9 / 188_000

@@ -9,9 +9,9 @@ import dataclasses
 import jax.numpy as jnp
 import numpy as np
 
-from . import bodies as rigid
+from ..core import bodies as rigid
 from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
-from .state import Bodies, Intruder, Particles, Springs, State, System
+from ..core.state import Bodies, Intruder, Particles, Springs, State, System
 
 WALL_DIAMETER = 0.01
 

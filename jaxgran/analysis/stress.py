@@ -59,10 +59,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .contact import ContactParams
-from .contacts import Contacts, force_velocities, sampled_contacts
-from .neighbors import ContactLists
-from .state import State, System
+from ..core.contact import ContactParams
+from .sampled_contacts import Contacts, force_velocities, sampled_contacts
+from ..core.neighbors import ContactLists
+from ..core.state import State, System
 
 __all__ = [
     "force_velocities",

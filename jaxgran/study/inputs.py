@@ -11,8 +11,7 @@ folder with a member missing, and the data-file velocities jaxgran will not use.
 from __future__ import annotations
 
 
-class InputError(ValueError):
-    """An input file that cannot be used; the message names the file and the fault."""
+from ..io.errors import InputError  # noqa: F401  (raised here, and re-exported)
 
 
 def read_packing(path, config: dict, warn: bool = True):
@@ -26,9 +25,9 @@ def read_packing(path, config: dict, warn: bool = True):
     """
     import sys
 
-    from .lammps_data import read_data
+    from ..io.lammps_data import read_data
 
-    from .lammps_data import TYPE_INTRUDER, DataFileError
+    from ..io.lammps_data import TYPE_INTRUDER, DataFileError
 
     atoms = read_data(path)
     intruders = int((atoms.types == TYPE_INTRUDER).sum())
@@ -53,8 +52,8 @@ def check_overlaps(atoms, source: str, limit: float) -> None:
     """
     import numpy as np
 
-    from .lammps_data import TYPE_INTRUDER, TYPE_WALL, DataFileError
-    from .packing import overlap_pairs
+    from ..io.lammps_data import TYPE_INTRUDER, TYPE_WALL, DataFileError
+    from ..packing import overlap_pairs
 
     if atoms.n_atoms < 2:
         return
@@ -88,8 +87,8 @@ def velocity_note(atoms, source: str, areal_density: float = 20.0,
     """
     import numpy as np
 
-    from .lammps_data import TYPE_LOBE, TYPE_WALL
-    from .systems import from_atoms, to_atoms
+    from ..io.lammps_data import TYPE_LOBE, TYPE_WALL
+    from ..io.systems import from_atoms, to_atoms
 
     t = np.asarray(atoms.types)
     mask = (t == TYPE_LOBE) | (t == TYPE_WALL)
@@ -144,7 +143,7 @@ def check_checkpoint(folder, config: dict) -> None:
     import numpy as np
 
     from .experiment import step_count
-    from .lammps_data import TYPE_DISK, TYPE_LOBE, read_data
+    from ..io.lammps_data import TYPE_DISK, TYPE_LOBE, read_data
 
     path = Path(folder) / "checkpoint.npz"
     try:

@@ -31,13 +31,13 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from . import analysis
+from .. import analysis
 from . import config as cfg
 from . import experiment
-from .batch import simulate_batch, stack
-from .lammps_data import write_data
-from .store import packing_key
-from .systems import from_atoms
+from ..engine.batch import simulate_batch, stack
+from ..io.lammps_data import write_data
+from ..packing.store import packing_key
+from ..io.systems import from_atoms
 
 __all__ = ["fit_power_law", "fit_quadratic", "group_members", "member_status", "plan",
            "read_scan", "resumable_scan", "scan", "sweep", "write_scan"]
@@ -294,7 +294,7 @@ def _finite(x) -> bool:
 
 
 def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]) -> None:
-    from .figures import subplots
+    from ..report.figures import subplots
 
     fig, ax = subplots(figsize=(5.5, 4))
     for (key, members), fit in zip(series_by_key(rows, axes).items(), fits, strict=True):

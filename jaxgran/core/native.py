@@ -1,4 +1,4 @@
-"""The native CPU kernels, called from JAX through XLA's FFI (`jaxgran/csrc/hertz_pairs.cc`):
+"""The native CPU kernels, called from JAX through XLA's FFI (`jaxgran/core/csrc/hertz_pairs.cc`):
 the grain-pair contact forces of a step as one compiled loop, and the grain half list at a
 rebuild from a cell list.
 

@@ -27,10 +27,10 @@ import numpy as np
 
 from . import config as cfg
 from . import experiment
-from . import neighbors as nl
-from .gradients import drag_gradient
-from .simulation import default_skin, simulate
-from .state import replace
+from ..core import neighbors as nl
+from ..engine.gradients import drag_gradient
+from ..engine.simulation import default_skin, simulate
+from ..core.state import replace
 
 __all__ = ["KEYS", "TRUSTED_STEPS", "parse_wrt", "sensitivity"]
 

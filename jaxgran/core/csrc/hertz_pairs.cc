@@ -1,9 +1,9 @@
-// jaxgran's native CPU kernels, XLA FFI custom calls (Python side in jaxgran/native.py, which
+// jaxgran's native CPU kernels, XLA FFI custom calls (Python side in jaxgran/core/native.py, which
 // compiles this file): the grain-pair contact forces of one step in one pass over the half
 // list (`JaxgranGrainForces`), and the half list itself at a rebuild (`JaxgranHalfList`,
 // further down). Both take leading batch dimensions (jax.vmap, "broadcast_all").
 //
-// The same law as jaxgran/contact.py (`hertz_history`, LAMMPS `gran/hertz/history`,
+// The same law as jaxgran/core/contact.py (`hertz_history`, LAMMPS `gran/hertz/history`,
 // dampflag = 1), written once more as one loop because XLA's CPU compiler splits the JAX law
 // into about 20 loops over the pair slots that each re-read the gathered inputs. Every line
 // below mirrors a line of `hertz_history` and `forces.grain_forces`; the tests compare the two

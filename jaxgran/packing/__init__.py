@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
-from .systems import WALL_DIAMETER
+from ..io.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
+from ..io.systems import WALL_DIAMETER
 
 #: random sequential insertion of disks jams near 0.547; refuse targets it cannot reach
 MAX_INSERTION_PHI = 0.5
@@ -318,7 +318,7 @@ def generate(config: dict, seed: int, progress=None):
     **Returns:** `(atoms, report)`.
     """
     from .compression import compress
-    from .contact import ContactParams
+    from ..core.contact import ContactParams
 
     s, g, c = config["system"], config["grains"], config["contact"]
     lx, h, phi = s["lx"], s["h"], s["phi"]
@@ -354,7 +354,8 @@ def make_packing(config: dict, progress=None, use_store: bool = True):
     the homogeneity check. **Raises:** `PackingError` when no seed gives a homogeneous packing
     (the last attempt is attached).
     """
-    from . import homogeneity, store
+    from . import homogeneity
+    from . import store
     from .compression import PackingError
 
     if use_store:

@@ -22,7 +22,7 @@ import os
 import tempfile
 from pathlib import Path
 
-from .lammps_data import AtomData, read_data, write_data
+from ..io.lammps_data import AtomData, read_data, write_data
 
 #: raise when the packing algorithms change what they produce for the same parameters
 PACKING_VERSION = 2

@@ -57,15 +57,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import config as cfg
-from . import neighbors as nl
-from . import analysis as analysis_mod
-from .contact import ContactParams
+from ..core import neighbors as nl
+from .. import analysis as analysis_mod
+from ..core.contact import ContactParams
 from .inputs import config_fingerprint
-from .lammps_data import write_data
-from .simulation import SimulationError, simulate
-from .state import State, System, replace
-from .systems import from_atoms, to_atoms
-from .trajectory import TrajectoryWriter, frame_from_state
+from ..io.lammps_data import write_data
+from ..engine.simulation import SimulationError, simulate
+from ..core.state import State, System, replace
+from ..io.systems import from_atoms, to_atoms
+from ..io.trajectory import TrajectoryWriter, frame_from_state
 
 COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
            "intruder_stress", "max_overlap", "wall_top", "wall_bottom")
@@ -118,7 +118,7 @@ def initial_atoms(config: dict, progress=None):
         from .inputs import read_packing
 
         return read_packing(path, config), dict(source=str(path))
-    from .packing import make_packing
+    from ..packing import make_packing
 
     atoms, record = make_packing(config, progress=progress)
     return atoms, dict(source="store" if record.get("from_store") else "generated",
@@ -456,11 +456,11 @@ def plot(out_dir: str | Path) -> list[Path]:
     any. A scan folder (`scan.csv`): `figures.scan_figures` and each member's figures.
 
     **Returns:** the files written."""
-    from . import figures
+    from ..report import figures
 
     folder = Path(out_dir)
     if (folder / "scan.csv").exists():
-        from .sweeps import read_scan
+        from .scans import read_scan
 
         written = figures.scan_figures(folder)
         for row in read_scan(folder):
@@ -477,8 +477,8 @@ def plot(out_dir: str | Path) -> list[Path]:
     written.append(folder / "drag.png")
     written += figures.run_figures(folder)
     if (folder / "trajectory.dump").exists():
-        from .plots import save_packing_figure
-        from .trajectory import frame_atoms, read_frames
+        from ..report.packing_picture import save_packing_figure
+        from ..io.trajectory import frame_atoms, read_frames
 
         frames = read_frames(folder / "trajectory.dump")
         for name, frame in (("first", frames[0]), ("last", frames[-1])):
@@ -490,7 +490,7 @@ def plot(out_dir: str | Path) -> list[Path]:
 
 
 def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
-    from .figures import subplots
+    from ..report.figures import subplots
 
     fig, ax = subplots(figsize=(6, 3.5))
     travelled = velocity_of(config) * config["run"]["dt"] * np.asarray(samples["step"], float)
@@ -536,7 +536,7 @@ def prepare_run(config: dict, progress=None):
 
 def _file_geometry(atoms, config: dict) -> str:
     """A note when a packing file's geometry differs from the config's (the file's is used)."""
-    from .lammps_data import TYPE_INTRUDER, TYPE_WALL
+    from ..io.lammps_data import TYPE_INTRUDER, TYPE_WALL
 
     t = np.asarray(atoms.types)
     found = {"system.lx": float(atoms.box[1] - atoms.box[0])}
@@ -685,7 +685,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     _atomic_write(folder / "summary.json", _json(summary))
     (folder / "checkpoint.npz").unlink(missing_ok=True)  # finished: nothing to resume
     _plot_drag(folder, samples, config)
-    from .figures import run_figures
+    from ..report.figures import run_figures
 
     run_figures(folder)
     return summary

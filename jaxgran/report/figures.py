@@ -200,7 +200,7 @@ def draw_force_chains(ax, atoms, network: dict, width: float = 3.0, window=None)
     as a line between centres, of width `width` points at the largest normal force."""
     from matplotlib.collections import LineCollection
 
-    from .plots import draw_packing, zoom_window
+    from .packing_picture import draw_packing, zoom_window
 
     window = zoom_window(atoms, window)
     draw_packing(atoms, ax, window=window, colors={1: "#e4e4e4", 2: "#b0b0b0", 3: "#f2b0b0",
@@ -220,7 +220,7 @@ def draw_force_chains(ax, atoms, network: dict, width: float = 3.0, window=None)
 
 
 def _force_chains(folder: Path, config: dict) -> Path:
-    from .lammps_data import read_data
+    from ..io.lammps_data import read_data
 
     atoms = read_data(folder / "final.data")
     with np.load(folder / "snapshot.npz") as z:
@@ -237,7 +237,7 @@ def run_figures(folder: str | Path) -> list[Path]:
     """Every figure a run folder's files allow (see the module docstring).
 
     **Returns:** the files written."""
-    from . import config as cfg
+    from ..study import config as cfg
 
     folder = Path(folder)
     config = cfg.load(folder / "config.toml")
@@ -308,8 +308,8 @@ def _member_reduced(folder: Path, rows) -> list[tuple[dict, dict]]:
 
 def scan_figures(folder: str | Path) -> list[Path]:
     """The scan figures of a scan folder (see the module docstring). **Returns:** the files."""
-    from .sweeps import read_scan, scan_summary
-    from .sweeps import series_by_key as _series
+    from ..study.scans import read_scan, scan_summary
+    from ..study.scans import series_by_key as _series
 
     folder = Path(folder)
     rows = read_scan(folder)

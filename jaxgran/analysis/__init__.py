@@ -37,9 +37,9 @@ import numpy as np
 
 from . import coarse_graining as cg
 from .angular import angle_bins, angular_distribution
-from .contacts import pair_branch, classify_dumbbell_contacts, sampled_contacts
-from .neighbors import minimum_image
-from .observables import largest_overlap
+from .sampled_contacts import pair_branch, classify_dumbbell_contacts, sampled_contacts
+from ..core.neighbors import minimum_image
+from ..core.observables import largest_overlap
 from .stress import pressure_like, stress_from_virial, virial_from_contacts
 from .stress_profile import decline_slope, profile_centres, strip_profile
 

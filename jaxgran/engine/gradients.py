@@ -43,12 +43,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import neighbors as nl
-from .contact import ContactParams
-from .integrate import evaluate_forces, step
-from .intruder import drag as drag_of
-from .neighbors import max_displacement_sq
-from .state import State, System, replace
+from ..core import neighbors as nl
+from ..core.contact import ContactParams
+from ..core.integrate import evaluate_forces, step
+from ..core.intruder import drag as drag_of
+from ..core.neighbors import max_displacement_sq
+from ..core.state import State, System, replace
 
 __all__ = ["PARAMETERS", "apply_parameters", "drag_gradient", "parameter_values",
            "window_mean_drag"]

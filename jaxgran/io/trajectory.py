@@ -80,7 +80,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
-from .state import State, System
+from ..core.state import State, System
 from .systems import Layout
 
 __all__ = [
@@ -191,7 +191,7 @@ def frame_from_state(state: State, system: System, layout: Layout, *, virial=Non
     if virial is None and lists is not None:
         if params is None or dt is None:
             raise ValueError("frame_from_state: give `params` and `dt` with `lists`")
-        from . import stress
+        from ..analysis import stress
 
         virial = stress.per_particle_virial_jit(state, system, lists, params, dt)
     p = state.particles

@@ -37,12 +37,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import neighbors as nl
-from .contact import ContactParams
-from .integrate import evaluate_forces, run_chunk
+from ..core import neighbors as nl
+from ..core.contact import ContactParams
+from ..core.integrate import evaluate_forces, run_chunk
 from .simulation import (SimulationError, after_outrun, default_skin, may_outrun,
                          outrun_message)
-from .state import State, System, replace
+from ..core.state import State, System, replace
 
 __all__ = ["MemberResult", "batch_devices", "simulate_batch", "stack", "unstack"]
 

@@ -32,8 +32,8 @@ import dataclasses
 import numpy as np
 from scipy import stats
 
-from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, AtomData
-from .systems import WALL_DIAMETER
+from ..io.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, AtomData
+from ..io.systems import WALL_DIAMETER
 
 
 def _chord_integral(x, r):

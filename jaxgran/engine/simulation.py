@@ -19,10 +19,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import neighbors as nl
-from .contact import ContactParams
-from .integrate import evaluate_forces, run_chunk
-from .state import State, System, replace
+from ..core import neighbors as nl
+from ..core.contact import ContactParams
+from ..core.integrate import evaluate_forces, run_chunk
+from ..core.state import State, System, replace
 
 
 class SimulationError(RuntimeError):

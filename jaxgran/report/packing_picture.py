@@ -23,7 +23,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData, dumbbell_pairs
+from ..io.lammps_data import (TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData,
+                              dumbbell_pairs)
 
 __all__ = [
     "DISKS_GID",

@@ -26,12 +26,12 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from . import bodies as rigid
-from .contact import ContactParams
-from .forces import grain_pairs
-from .intruder import intruder_pairs
-from .neighbors import ContactLists, minimum_image
-from .state import State, System
+from ..core import bodies as rigid
+from ..core.contact import ContactParams
+from ..core.forces import grain_pairs
+from ..core.intruder import intruder_pairs
+from ..core.neighbors import ContactLists, minimum_image
+from ..core.state import State, System
 
 __all__ = ["Contacts", "classify_dumbbell_contacts", "force_velocities", "pair_branch",
            "sampled_contacts"]

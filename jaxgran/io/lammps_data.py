@@ -34,7 +34,7 @@ import re
 
 import numpy as np
 
-from .inputs import InputError
+from .errors import InputError
 
 __all__ = [
     "KNOWN_TYPES",

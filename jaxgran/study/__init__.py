@@ -1,0 +1,3 @@
+"""The experiment as a user runs it: the config file (`config`), one run into a folder
+(`experiment`), scans and resumable sweeps (`scans`), sensitivities (`sensitivity`) and the
+checks of input files (`inputs`). The command line (`jaxgran/cli.py`) only calls these."""
