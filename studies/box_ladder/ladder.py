@@ -3,9 +3,10 @@
     python studies/box_ladder/ladder.py collect OUT     # copy the small files into results/
     python studies/box_ladder/ladder.py table           # print the table (markdown)
 
-`collect` copies, for every member of the sweep in OUT, its `config.toml`, `summary.json`
-and `timeseries.csv` (no packings, checkpoints or sample arrays) into
-`results/scan_NNN/MEMBER/`, and the sweep's `sweep.csv` when there is one. A member still
+`collect` copies, for every member of the sweeps in OUT (`OUT/SWEEP/scan_NNN/MEMBER`, as
+`run.sh` lays them out), its `config.toml`, `summary.json` and `timeseries.csv` (no packings,
+checkpoints or sample arrays) into `results/SWEEP/scan_NNN/MEMBER/`, and each sweep's
+`sweep.csv` when there is one. A member still
 running is copied as it stands (its `summary.json` is absent: "running" in the table).
 
 The table, per member (`member_row`):
@@ -14,11 +15,13 @@ The table, per member (`member_row`):
   the grains in front of the intruder were pressed past `run.max_overlap` of a radius),
   `running`;
 - `slope`: dF/dX (N/m), least squares of the drag against the intruder's travel X over the
-  samples after the transient, with its standard error from 10 blocks of samples (the
+  samples after the transient (for a run stopped before the transient ended, over its
+  second half; the drag, N_c and wall forces are averaged over the same samples), with its standard error from 10 blocks of samples (the
   spread of the blocks' own slopes / sqrt(10));
 - `plateau`: the drag over the second half of the window minus the first half, against
   twice their combined block errors (`yes` when within);
-- the mean drag, N_c, the wall forces per metre (top, bottom) and the largest overlap.
+- the drag at X = 1 cm (interpolated; the stiffness test compares it), the mean drag, N_c,
+  the wall forces per metre (top, bottom) and the largest overlap.
 """
 
 from __future__ import annotations
@@ -44,10 +47,10 @@ def collect(out_dir: str | Path, results: Path = RESULTS) -> int:
     **Returns:** the number of member folders copied."""
     out = Path(out_dir)
     count = 0
-    for member in sorted(out.glob("scan_*/[0-9][0-9][0-9]_*")):
+    for member in sorted(out.glob("*/scan_*/[0-9][0-9][0-9]_*")):
         if not (member / "config.toml").exists():
             continue  # its packing is still being made
-        target = results / member.parent.name / member.name
+        target = results / member.relative_to(out)
         target.mkdir(parents=True, exist_ok=True)
         for name in SMALL_FILES:
             if (member / name).exists():
@@ -55,8 +58,9 @@ def collect(out_dir: str | Path, results: Path = RESULTS) -> int:
             else:
                 (target / name).unlink(missing_ok=True)
         count += 1
-    if (out / "sweep.csv").exists():
-        shutil.copy2(out / "sweep.csv", results / "sweep.csv")
+    for table in out.glob("*/sweep.csv"):
+        (results / table.parent.name).mkdir(parents=True, exist_ok=True)
+        shutil.copy2(table, results / table.parent.name / "sweep.csv")
     return count
 
 
@@ -71,10 +75,10 @@ def read_series(path: Path) -> dict:
 def load(results: Path = RESULTS) -> list[dict]:
     """Every collected member: `config`, `summary` (or None while running), `series`."""
     members = []
-    for folder in sorted(results.glob("scan_*/[0-9][0-9][0-9]_*")):
+    for folder in sorted(results.glob("*/scan_*/[0-9][0-9][0-9]_*")):
         summary = folder / "summary.json"
         members.append(dict(
-            folder=f"{folder.parent.name}/{folder.name}",
+            folder=str(folder.relative_to(results)),
             config=tomllib.loads((folder / "config.toml").read_text()),
             summary=json.loads(summary.read_text()) if summary.exists() else None,
             series=read_series(folder / "timeseries.csv")))
@@ -106,7 +110,9 @@ def member_row(member: dict) -> dict:
     """One row of the ladder's table (see the module docstring)."""
     c, s, ts = member["config"], member["summary"], member["series"]
     travel = c["intruder"]["velocity"] * c["run"]["dt"] * ts.get("step", np.zeros(0))
-    keep = travel >= c["run"]["transient"]
+    # after the transient; a run stopped before the transient ended: its second half
+    start = min(c["run"]["transient"], 0.5 * travel[-1]) if len(travel) else 0.0
+    keep = travel >= start
     x, drag = travel[keep], ts.get("drag", np.zeros(0))[keep]
     slope, slope_err = _slope(x, drag)
     half = len(drag) // 2
@@ -131,6 +137,8 @@ def member_row(member: dict) -> dict:
         drag_mean=float(drag.mean()) if len(drag) else math.nan,
         drag_err=_block_error(drag) if len(drag) else math.nan,
         drag_last=float(ts["drag"][-1]) if len(travel) else math.nan,
+        drag_at_1cm=(float(np.interp(0.01, travel, ts["drag"])) if len(travel)
+                     and travel[-1] >= 0.01 else math.nan),
         slope=slope, slope_err=slope_err, plateau=plateau,
         contacts_mean=float(ts["n_contacts"][keep].mean()) if len(drag) else math.nan,
         wall_top=float(ts["wall_top"][keep].mean()) if len(drag) else math.nan,
@@ -139,8 +147,8 @@ def member_row(member: dict) -> dict:
         wall_time_s=(s or {}).get("wall_time_s", math.nan))
 
 
-COLUMNS = ("lx x h (m)", "phi", "seed", "grains", "outcome", "travel (m)", "drag (N)",
-           "last drag (N)", "dF/dX (N/m)", "plateau", "N_c", "wall top / bottom (N/m)",
+COLUMNS = ("lx x h (m)", "phi", "mu", "k_n", "dumbbells", "seed", "grains", "outcome",
+           "travel (m)", "drag (N)", "drag at X = 1 cm (N)", "last drag (N)", "dF/dX (N/m)", "plateau", "N_c", "wall top / bottom (N/m)",
            "largest overlap / r")
 
 
@@ -149,9 +157,10 @@ def markdown(rows: list[dict]) -> str:
     lines = ["| " + " | ".join(COLUMNS) + " |", "|" + "---|" * len(COLUMNS)]
     for r in rows:
         lines.append("| " + " | ".join([
-            f"{r['lx']:g} x {r['h']:g}", f"{r['phi']:g}", str(r["seed"]), str(r["grains"]),
+            f"{r['lx']:g} x {r['h']:g}", f"{r['phi']:g}", f"{r['mu']:g}", f"{r['kn']:.3g}",
+            f"{r['dumbbell_fraction']:g}", str(r["seed"]), str(r["grains"]),
             r["outcome"], f"{r['travel']:.3f}", f"{r['drag_mean']:.3g} +- {r['drag_err']:.2g}",
-            f"{r['drag_last']:.3g}", f"{r['slope']:.3g} +- {r['slope_err']:.2g}",
+            f"{r['drag_at_1cm']:.3g}", f"{r['drag_last']:.3g}", f"{r['slope']:.3g} +- {r['slope_err']:.2g}",
             r["plateau"] or "-", f"{r['contacts_mean']:.2f}",
             f"{r['wall_top']:.3g} / {r['wall_bottom']:.3g}", f"{r['max_overlap']:.2g}"]) + " |")
     return "\n".join(lines)
