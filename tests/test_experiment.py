@@ -193,3 +193,54 @@ def test_resume_cuts_each_file_back_to_the_checkpoint(packing_file, tmp_path, mo
     assert resumed["drag_mean"] == whole["drag_mean"]
     for name, content in reference.items():
         assert (folder / name).read_bytes() == content, name
+
+
+def _checkpointed(packing_file, folder):
+    import jax
+
+    import jaxgran as jg
+    from jaxgran.simulation import prepare
+
+    system, state, _ = jg.from_atoms(jg.read_data(packing_file), intruder_velocity=0.5)
+    state = jg.state.replace(state, step=jax.numpy.asarray(200, state.step.dtype))
+    lists, state, _ = prepare(state, system, 0.002)
+    folder.mkdir()
+    experiment.save_checkpoint(folder, state, lists,
+                               dict(steps_done=200, wall_time_s=1.0, skin=0.002,
+                                    n_grains=system.n_grains, source={}))
+    return state, system, lists
+
+
+def test_checkpoints_are_read_by_field_name(packing_file, tmp_path):
+    """A checkpoint holds each leaf under its path; it loads back exactly, a file missing a
+    field is refused naming it, and an earlier version's positional file still loads."""
+    import jax
+
+    state, system, lists = _checkpointed(packing_file, tmp_path / "named")
+    with np.load(tmp_path / "named" / "checkpoint.npz") as data:
+        names = set(data.files)
+        arrays = {k: np.array(data[k]) for k in data.files}
+    assert {"state.particles.position", "state.bodies.orientation", "state.step",
+            "lists.pair_i"} <= names
+    got, got_lists, info = experiment.load_checkpoint(tmp_path / "named", state, system)
+    for a, b in zip(jax.tree_util.tree_leaves((state, lists)),
+                    jax.tree_util.tree_leaves((got, got_lists)), strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # a field that is not there: refused by name
+    (tmp_path / "broken").mkdir()
+    np.savez(tmp_path / "broken" / "checkpoint.npz",
+             **{k: v for k, v in arrays.items() if k != "state.particles.spin"})
+    with pytest.raises(experiment.RunError, match=r"state\.particles\.spin"):
+        experiment.load_checkpoint(tmp_path / "broken", state, system)
+    # the positional layout of earlier versions
+    (tmp_path / "old").mkdir()
+    old = {k: v for k, v in arrays.items() if not k.startswith(("state.", "lists."))}
+    old.update({f"state{k}": np.asarray(v)
+                for k, v in enumerate(jax.tree_util.tree_leaves(state))})
+    old.update({f"lists{k}": np.asarray(v)
+                for k, v in enumerate(jax.tree_util.tree_leaves(lists))})
+    np.savez(tmp_path / "old" / "checkpoint.npz", **old)
+    again, _, _ = experiment.load_checkpoint(tmp_path / "old", state, system)
+    for a, b in zip(jax.tree_util.tree_leaves(state), jax.tree_util.tree_leaves(again),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

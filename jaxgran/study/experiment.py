@@ -256,16 +256,45 @@ def _leaves(state: State):
     return jax.tree_util.tree_flatten(state)
 
 
+def _key_name(key) -> str:
+    for attribute in ("name", "key", "idx"):
+        if hasattr(key, attribute):
+            return str(getattr(key, attribute))
+    return str(key)
+
+
+def _named_leaves(prefix: str, tree) -> dict:
+    """`{"prefix.field.subfield": leaf}`: a pytree's leaves keyed by their paths, so that a
+    checkpoint is read by name, not by position (a field added to `State` cannot shift an
+    old checkpoint's arrays into the wrong fields)."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {".".join([prefix, *(_key_name(k) for k in path)]): leaf for path, leaf in flat}
+
+
+def _read_named(data, folder: Path, prefix: str, template):
+    """The leaves of `template`'s structure from a checkpoint's named arrays.
+
+    **Raises:** `RunError` naming what is missing or left over."""
+    wanted = _named_leaves(prefix, template)
+    stored = {k for k in data.files if k.startswith(prefix + ".")}
+    missing, extra = sorted(set(wanted) - stored), sorted(stored - set(wanted))
+    if missing or extra:
+        raise RunError(f"{folder}/checkpoint.npz does not fit this jaxgran's {prefix} "
+                       f"(missing {missing[:3]}, not expected {extra[:3]}): it was written by "
+                       "another version; rerun the run from the start")
+    return [data[name] for name in wanted]
+
+
 def save_checkpoint(folder: Path, state: State, lists, info: dict,
                     extra: dict | None = None) -> None:
     """Everything needed to continue, in one file written atomically (`checkpoint.npz`):
-    every leaf of the state and of the neighbor lists, jax-md's static sizes, the run's
+    every leaf of the state and of the neighbor lists, named by its path in the pytree
+    (`state.particles.position`, ...), jax-md's static sizes, the run's
     bookkeeping `info` and the shapes of the system it belongs to; `extra` arrays are stored
     as `extra_<name>` (the field sums, so that they belong to the same step)."""
-    arrays = {f"state{k}": np.asarray(v) for k, v in enumerate(jax.tree_util.tree_leaves(state))}
+    arrays = {k: np.asarray(v) for k, v in _named_leaves("state", state).items()}
     arrays.update({f"extra_{k}": np.asarray(v) for k, v in (extra or {}).items()})
-    arrays.update({f"lists{k}": np.asarray(v)
-                   for k, v in enumerate(jax.tree_util.tree_leaves(lists))})
+    arrays.update({k: np.asarray(v) for k, v in _named_leaves("lists", lists).items()})
     j = lists.jaxmd
     info = dict(info, jaxmd=dict(cell_list_capacity=j.cell_list_capacity,
                                  max_occupancy=j.max_occupancy, cell_size=j.cell_size))
@@ -291,7 +320,10 @@ def load_checkpoint(folder: Path, template: State, system: System):
         info = json.loads(str(data["info"]))
         info["extra"] = {k[6:]: np.array(data[k]) for k in data.files if k.startswith("extra_")}
         state_def = jax.tree_util.tree_structure(template)
-        leaves = [data[f"state{k}"] for k in range(state_def.num_leaves)]
+        # leaves by their paths (`_named_leaves`); checkpoints of earlier versions by position
+        by_name = any(k.startswith("state.") for k in data.files)
+        leaves = (_read_named(data, folder, "state", template) if by_name
+                  else [data[f"state{k}"] for k in range(state_def.num_leaves)])
         # the springs' shapes follow the lists; the particles' and bodies' must match
         fixed = (template.particles, template.bodies)
         n_fixed = len(jax.tree_util.tree_leaves(fixed))
@@ -306,9 +338,11 @@ def load_checkpoint(folder: Path, template: State, system: System):
                            f"{int(state.step)}, bookkeeping at {info['steps_done']})")
         fresh = nl.allocate(state, system, info["skin"])
         jaxmd = dataclasses.replace(fresh.jaxmd, **info["jaxmd"])
-        lists_def = jax.tree_util.tree_structure(replace(fresh, jaxmd=jaxmd))
-        lists = jax.tree_util.tree_unflatten(
-            lists_def, [jnp.asarray(data[f"lists{k}"]) for k in range(lists_def.num_leaves)])
+        lists_template = replace(fresh, jaxmd=jaxmd)
+        lists_def = jax.tree_util.tree_structure(lists_template)
+        list_leaves = (_read_named(data, folder, "lists", lists_template) if by_name
+                       else [data[f"lists{k}"] for k in range(lists_def.num_leaves)])
+        lists = jax.tree_util.tree_unflatten(lists_def, [jnp.asarray(v) for v in list_leaves])
     return state, lists, info
 
 
