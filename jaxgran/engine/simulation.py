@@ -47,8 +47,13 @@ class RunInfo:
 
 
 @functools.partial(jax.jit, static_argnames=("update_spring",))
-def _evaluate(state, system, lists, params, dt, update_spring):
+def evaluate(state, system, lists, params, dt, update_spring):
+    """`integrate.evaluate_forces`, jitted: the forces of `state` without a step (with
+    `update_spring=False`, LAMMPS's `setup`)."""
     return evaluate_forces(state, system, lists, params, dt, update_spring)
+
+
+_evaluate = evaluate  # the earlier private name
 
 
 @functools.partial(jax.jit, static_argnames=("skin",))
@@ -182,7 +187,7 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
     if setup is None:
         setup = int(state.step) == 0
     if setup:
-        state = _evaluate(state, system, lists, params, dt, False)
+        state = evaluate(state, system, lists, params, dt, False)
 
     total_samples = n_steps // sample_every
     pieces = []

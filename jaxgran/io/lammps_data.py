@@ -29,11 +29,11 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 import re
 
 import numpy as np
 
+from . import atomic
 from .errors import InputError
 
 __all__ = [
@@ -494,9 +494,4 @@ def write_data(path, atoms: AtomData, areal_density: float = 20.0,
     out.extend(["", "Velocities", ""])
     out.extend(f"{ids[i]} {vx[i]} {vy[i]} 0 0 0 {wz[i]}" for i in range(n))
     out.append("")
-    # a unique temporary name in the same folder, then an atomic rename
-    fd, tmp = tempfile.mkstemp(dir=os.path.dirname(os.path.abspath(path)),
-                               prefix="." + os.path.basename(path) + ".")
-    with os.fdopen(fd, "w") as fh:
-        fh.write("\n".join(out))
-    os.replace(tmp, path)
+    atomic.write_text(os.path.abspath(path), "\n".join(out))

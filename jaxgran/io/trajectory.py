@@ -74,11 +74,11 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import tempfile
 from collections.abc import Iterable
 
 import numpy as np
 
+from . import atomic
 from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
 from ..core.state import State, System
 from .systems import Layout
@@ -297,18 +297,7 @@ def format_frame(frame: Frame) -> str:
 def write_frame(path, frame: Frame) -> None:
     """Write one frame to its own file atomically (temporary file in the same folder, then
     renamed over `path`): the file is either the whole frame or absent."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".jaxgran_frame_", dir=folder)
-    try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(format_frame(frame))
-            fh.flush()
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    atomic.write_text(os.path.abspath(os.fspath(path)), format_frame(frame))
 
 
 class TrajectoryWriter:

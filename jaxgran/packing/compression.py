@@ -51,7 +51,7 @@ from ..core.neighbors import ContactLists
 from ..core.observables import largest_overlap
 from ..core.integrate import step
 from ..core.neighbors import max_displacement_sq
-from ..engine.simulation import _evaluate, default_skin, prepare, simulate
+from ..engine.simulation import default_skin, evaluate, prepare, simulate
 from ..core.state import State, System, kinetic_energy, replace
 from ..io.systems import WALL_DIAMETER, from_atoms, to_atoms
 
@@ -236,7 +236,7 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     stuck = 0
     grain_area = float(np.sum(np.pi * np.asarray(system.radius[: system.n_mobile]) ** 2))
     intruder_area = float(np.pi * system.intruder_radius**2)
-    state = _evaluate(state, system, lists, params, dt, False)  # forces before the first step
+    state = evaluate(state, system, lists, params, dt, False)  # forces before the first step
     chunk = protocol.stage_steps
     per_step = math.exp(-protocol.strain_rate * dt)
     while half_gap > target * (1 + 1e-12):

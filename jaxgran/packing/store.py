@@ -19,9 +19,9 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tempfile
 from pathlib import Path
 
+from ..io import atomic
 from ..io.lammps_data import AtomData, read_data, write_data
 
 #: raise when the packing algorithms change what they produce for the same parameters
@@ -85,11 +85,9 @@ def save(config: dict, atoms: AtomData, record: dict) -> Path | None:
     write_data(data, atoms, areal_density=config["grains"]["areal_density"],
                title=f"jaxgran packing {key}")
     meta = dict(record, key=key, parameters=packing_parameters(config))
-    # unique temporary names: workers of a sweep may store the same packing at once
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{key}.", suffix=".json")
-    with os.fdopen(fd, "w") as fh:
-        fh.write(json.dumps(meta, indent=2, sort_keys=True, default=_plain))
-    os.replace(tmp, folder / f"{key}.json")
+    # unique temporary names (io.atomic): workers of a sweep may store one packing at once
+    atomic.write_text(folder / f"{key}.json",
+                      json.dumps(meta, indent=2, sort_keys=True, default=_plain))
     return data
 
 

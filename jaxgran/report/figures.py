@@ -26,10 +26,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import numpy as np
+
+from ..io import atomic
 
 __all__ = ["run_figures", "scan_figures"]
 
@@ -46,11 +47,8 @@ def subplots(*args, **kwargs):
 
 
 def _save(fig, path: Path) -> Path:
-    tmp = path.with_name(path.name + ".tmp.png")
     fig.tight_layout()
-    fig.savefig(tmp, dpi=130)
-    os.replace(tmp, path)
-    return path
+    return atomic.save_figure(fig, path, dpi=130)
 
 
 def _nan(values) -> np.ndarray:

@@ -22,6 +22,8 @@ from typing import Any
 
 import tomli_w
 
+from ..io import atomic
+
 
 class ConfigError(ValueError):
     """A config key with a wrong name, type or value."""
@@ -407,10 +409,7 @@ def dumps(config: dict) -> str:
 
 def save(config: dict, path: str | Path) -> None:
     """Write the config as TOML, atomically (temporary file, then rename)."""
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(dumps(config))
-    tmp.replace(path)
+    atomic.write_text(Path(path), dumps(config))
 
 
 def describe() -> str:

@@ -47,36 +47,30 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 
+from ..io import atomic
+from ..io.run_folder import (COLUMNS, RunError, append_timeseries, load_checkpoint,  # noqa: F401
+                             load_samples, read_timeseries, save_checkpoint, save_samples,
+                             write_timeseries)
+from ..io.run_folder import columns as _columns
+from ..io.run_folder import json_text as _json
 from . import config as cfg
-from ..core import neighbors as nl
 from .. import analysis as analysis_mod
 from ..core.contact import ContactParams
 from .inputs import config_fingerprint
 from ..io.lammps_data import write_data
 from ..engine.simulation import SimulationError, simulate
-from ..core.state import State, System, replace
+from ..core.state import State, System, replace  # noqa: F401  (experiment.replace: used by callers)
 from ..io.systems import from_atoms, to_atoms
 from ..io.trajectory import TrajectoryWriter, frame_from_state
 
-COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
-           "intruder_stress", "max_overlap", "wall_top", "wall_bottom")
-#: files of the analyses (`write_analyses`, `save_network`)
 ANALYSIS_FILES = ("samples.npz", "analysis.json", "fields.npz", "snapshot.npz", "final.data")
 FIGURES = ("stress_profile.png", "stress_pdf.png", "angular.png", "contact_types.png",
            "fields.png", "force_chains.png")
-
-
-class RunError(RuntimeError):
-    """A run stopped by a guard; `summary` holds what was measured until then."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -190,53 +184,7 @@ def _refuse_dt(dt: float, t_c: float, speed: float) -> str:
 
 
 def _atomic_write(path: Path, text: str | bytes) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        fh.write(text.encode() if isinstance(text, str) else text)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def _rows(samples: dict) -> list[str]:
-    n = len(samples.get("step", []))
-    if n == 0:
-        return []
-    # a column an older run's file lacks (resumed with a newer jaxgran) is written as nan
-    cols = [np.asarray(samples[c]) if c in samples else np.full(n, np.nan) for c in COLUMNS]
-    return [",".join(repr(int(c[k])) if c.dtype.kind in "iu" else repr(float(c[k]))
-                     for c in cols) for k in range(n)]
-
-
-def write_timeseries(path: Path, samples: dict) -> None:
-    """The whole series, atomically (header only for no samples)."""
-    _atomic_write(path, "\n".join([",".join(COLUMNS)] + _rows(samples)) + "\n")
-
-
-def append_timeseries(path: Path, samples: dict) -> None:
-    """Append rows with one write (whole lines; a kill can at worst cut the last line short,
-    which `resume` removes: it keeps the rows up to its checkpoint)."""
-    rows = _rows(samples)
-    if rows:
-        with open(path, "a") as fh:
-            fh.write("\n".join(rows) + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-
-
-def read_timeseries(path: Path) -> dict:
-    """The series as numpy columns (complete rows only)."""
-    lines = Path(path).read_text().splitlines()
-    header = lines[0].split(",")
-    rows = [line.split(",") for line in lines[1:] if line.count(",") == len(header) - 1
-            and line.strip()]
-    out = {}
-    for k, name in enumerate(header):
-        values = [r[k] for r in rows]
-        out[name] = (np.array([int(v) for v in values], dtype=np.int64)
-                     if name in ("step", "n_contacts")
-                     else np.array([float(v) for v in values]))
-    return out
+    atomic.write_bytes(path, text.encode() if isinstance(text, str) else text)
 
 
 def block_error(x, n_blocks: int = 10) -> float:
@@ -250,100 +198,6 @@ def block_error(x, n_blocks: int = 10) -> float:
         return float("nan")
     means = np.array([b.mean() for b in blocks])
     return float(means.std(ddof=1) / np.sqrt(len(means)))
-
-
-def _leaves(state: State):
-    return jax.tree_util.tree_flatten(state)
-
-
-def _key_name(key) -> str:
-    for attribute in ("name", "key", "idx"):
-        if hasattr(key, attribute):
-            return str(getattr(key, attribute))
-    return str(key)
-
-
-def _named_leaves(prefix: str, tree) -> dict:
-    """`{"prefix.field.subfield": leaf}`: a pytree's leaves keyed by their paths, so that a
-    checkpoint is read by name, not by position (a field added to `State` cannot shift an
-    old checkpoint's arrays into the wrong fields)."""
-    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
-    return {".".join([prefix, *(_key_name(k) for k in path)]): leaf for path, leaf in flat}
-
-
-def _read_named(data, folder: Path, prefix: str, template):
-    """The leaves of `template`'s structure from a checkpoint's named arrays.
-
-    **Raises:** `RunError` naming what is missing or left over."""
-    wanted = _named_leaves(prefix, template)
-    stored = {k for k in data.files if k.startswith(prefix + ".")}
-    missing, extra = sorted(set(wanted) - stored), sorted(stored - set(wanted))
-    if missing or extra:
-        raise RunError(f"{folder}/checkpoint.npz does not fit this jaxgran's {prefix} "
-                       f"(missing {missing[:3]}, not expected {extra[:3]}): it was written by "
-                       "another version; rerun the run from the start")
-    return [data[name] for name in wanted]
-
-
-def save_checkpoint(folder: Path, state: State, lists, info: dict,
-                    extra: dict | None = None) -> None:
-    """Everything needed to continue, in one file written atomically (`checkpoint.npz`):
-    every leaf of the state and of the neighbor lists, named by its path in the pytree
-    (`state.particles.position`, ...), jax-md's static sizes, the run's
-    bookkeeping `info` and the shapes of the system it belongs to; `extra` arrays are stored
-    as `extra_<name>` (the field sums, so that they belong to the same step)."""
-    arrays = {k: np.asarray(v) for k, v in _named_leaves("state", state).items()}
-    arrays.update({f"extra_{k}": np.asarray(v) for k, v in (extra or {}).items()})
-    arrays.update({k: np.asarray(v) for k, v in _named_leaves("lists", lists).items()})
-    j = lists.jaxmd
-    info = dict(info, jaxmd=dict(cell_list_capacity=j.cell_list_capacity,
-                                 max_occupancy=j.max_occupancy, cell_size=j.cell_size))
-    arrays["info"] = np.array(json.dumps(info))
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".checkpoint.", suffix=".npz")
-    with os.fdopen(fd, "wb") as fh:
-        np.savez(fh, **arrays)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, folder / "checkpoint.npz")
-
-
-def load_checkpoint(folder: Path, template: State, system: System):
-    """The state and lists saved by `save_checkpoint`, exactly.
-
-    The lists' structure (jax-md's functions) comes from a fresh allocation at the saved state
-    with the saved skin; its static sizes and every array are then those saved.
-
-    **Returns:** `(state, lists, info)`; `info["extra"]` holds the `extra` arrays.
-    **Raises:** `RunError` if the checkpoint does not belong to this system.
-    """
-    with np.load(folder / "checkpoint.npz") as data:
-        info = json.loads(str(data["info"]))
-        info["extra"] = {k[6:]: np.array(data[k]) for k in data.files if k.startswith("extra_")}
-        state_def = jax.tree_util.tree_structure(template)
-        # leaves by their paths (`_named_leaves`); checkpoints of earlier versions by position
-        by_name = any(k.startswith("state.") for k in data.files)
-        leaves = (_read_named(data, folder, "state", template) if by_name
-                  else [data[f"state{k}"] for k in range(state_def.num_leaves)])
-        # the springs' shapes follow the lists; the particles' and bodies' must match
-        fixed = (template.particles, template.bodies)
-        n_fixed = len(jax.tree_util.tree_leaves(fixed))
-        expected = [np.shape(v) for v in jax.tree_util.tree_leaves(fixed)]
-        if ([np.shape(v) for v in leaves[:n_fixed]] != expected
-                or info.get("n_grains") != system.n_grains):
-            raise RunError(f"{folder}/checkpoint.npz does not belong to this run's packing "
-                           "(different particle counts)")
-        state = jax.tree_util.tree_unflatten(state_def, [jnp.asarray(v) for v in leaves])
-        if int(state.step) != info["steps_done"]:
-            raise RunError(f"{folder}/checkpoint.npz is inconsistent (state at step "
-                           f"{int(state.step)}, bookkeeping at {info['steps_done']})")
-        fresh = nl.allocate(state, system, info["skin"])
-        jaxmd = dataclasses.replace(fresh.jaxmd, **info["jaxmd"])
-        lists_template = replace(fresh, jaxmd=jaxmd)
-        lists_def = jax.tree_util.tree_structure(lists_template)
-        list_leaves = (_read_named(data, folder, "lists", lists_template) if by_name
-                       else [data[f"lists{k}"] for k in range(lists_def.num_leaves)])
-        lists = jax.tree_util.tree_unflatten(lists_def, [jnp.asarray(v) for v in list_leaves])
-    return state, lists, info
 
 
 # --------------------------------------------------------------------------------------------
@@ -392,25 +246,6 @@ def analyze(config: dict, samples: dict) -> dict:
                                        config["analysis"]["pdf_bins"])
 
 
-def _atomic_savez(path: Path, arrays: dict) -> None:
-    """`np.savez` to a temporary name beside `path`, then renamed: whole or absent."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
-    with os.fdopen(fd, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
-
-
-def save_samples(path: Path, samples: dict) -> None:
-    """`samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`), written atomically."""
-    _atomic_savez(path, {k: np.asarray(samples[k]) for k in analysis_mod.SAMPLE_KEYS
-                         if k in samples})
-
-
-def load_samples(path: Path) -> dict:
-    with np.load(path) as z:
-        return {k: np.array(z[k]) for k in z.files}
-
-
 def write_analyses(folder: Path, config: dict, samples: dict, fields=None) -> dict:
     """`samples.npz`, `analysis.json` and `fields.npz` of a run's samples and field frames.
 
@@ -421,7 +256,7 @@ def write_analyses(folder: Path, config: dict, samples: dict, fields=None) -> di
     reduced = analyze(config, samples)
     _atomic_write(folder / "analysis.json", _json(reduced))
     if fields is not None and fields.frames:
-        _atomic_savez(folder / "fields.npz", fields.contents())
+        atomic.save_npz(folder / "fields.npz", fields.contents())
     return analysis_mod.summary_keys(reduced)
 
 
@@ -436,7 +271,7 @@ def final_atoms(atoms, state: State, system: System, layout):
 
 def save_network(path: Path, network: dict) -> None:
     """`snapshot.npz`: `analysis.force_network` of a state (for the force-chain picture)."""
-    _atomic_savez(path, network)
+    atomic.save_npz(path, network)
 
 
 def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_s: float,
@@ -507,7 +342,7 @@ def plot(out_dir: str | Path) -> list[Path]:
                               "(no scan.csv)")
     config = cfg.load(folder / "config.toml")
     written = []
-    _plot_drag(folder, read_timeseries(folder / "timeseries.csv"), config)
+    plot_drag(folder, read_timeseries(folder / "timeseries.csv"), config)
     written.append(folder / "drag.png")
     written += figures.run_figures(folder)
     if (folder / "trajectory.dump").exists():
@@ -523,7 +358,9 @@ def plot(out_dir: str | Path) -> list[Path]:
     return written
 
 
-def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
+def plot_drag(folder: Path, samples: dict, config: dict) -> None:
+    """`drag.png` of a run folder: the drag against the intruder's travel, the transient
+    marked."""
     from ..report.figures import subplots
 
     fig, ax = subplots(figsize=(6, 3.5))
@@ -535,9 +372,7 @@ def _plot_drag(folder: Path, samples: dict, config: dict) -> None:
     ax.set_title(f"V = {velocity_of(config):g} m/s, mu = {config['contact']['mu']:g}, "
                  f"phi = {config['system']['phi']:g}")
     fig.tight_layout()
-    tmp = folder / "drag.png.tmp.png"
-    fig.savefig(tmp, dpi=120)
-    os.replace(tmp, folder / "drag.png")
+    atomic.save_figure(fig, folder / "drag.png", dpi=120)
 
 
 def _until(samples: dict, done: int) -> dict:
@@ -718,25 +553,11 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     summary = summarize(config, samples, n_grains, steps, wall, extra)
     _atomic_write(folder / "summary.json", _json(summary))
     (folder / "checkpoint.npz").unlink(missing_ok=True)  # finished: nothing to resume
-    _plot_drag(folder, samples, config)
+    plot_drag(folder, samples, config)
     from ..report.figures import run_figures
 
     run_figures(folder)
     return summary
-
-
-def _json(summary: dict) -> str:
-    """Strict JSON: NaN (no samples to average) is written as null."""
-    def clean(v):
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        return v
-
-    return json.dumps(clean(summary), indent=2, allow_nan=False)
 
 
 def _joined(pieces) -> dict:
@@ -754,10 +575,6 @@ def _boundaries(steps: int, config: dict) -> np.ndarray:
         if every:
             ends.update(range(every, steps, every))
     return np.array(sorted(ends))
-
-
-def _columns(samples: dict) -> dict:
-    return {k: np.asarray(samples[k]) for k in COLUMNS if k in samples}
 
 
 def overlap_error(limit: float, new: dict) -> str:
@@ -799,3 +616,6 @@ def resume(out_dir: str | Path, quiet: bool = False) -> dict:
 __all__ = ["RunError", "check_config", "check_time_step", "collision_time", "plot",
            "prepare_run", "resume", "run", "step_count", "summarize"]
 
+
+
+_plot_drag = plot_drag  # the earlier private name

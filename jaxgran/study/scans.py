@@ -31,6 +31,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from ..io import atomic, run_folder
 from .. import analysis
 from . import config as cfg
 from . import experiment
@@ -170,7 +171,7 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
         member_folder = folder / member_name(k, p["varied"])
         samples = result.samples or {}
         experiment.write_timeseries(member_folder / "timeseries.csv",
-                                    experiment._columns(samples))
+                                    run_folder.columns(samples))
         extra = dict(source=p["source"], scan=dict(member=k, batch=number,
                                                    batch_size=len(group)))
         # no field frames and no force-chain snapshot in a scan: `jaxgran run` a member
@@ -180,9 +181,9 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
         # the wall time is the batch's until this member left it, shared with the others
         summary = experiment.summarize(p["config"], samples, p["system"].n_grains, p["steps"],
                                        result.wall_time_s, extra)
-        experiment._atomic_write(member_folder / "summary.json", experiment._json(summary))
+        atomic.write_text(member_folder / "summary.json", run_folder.json_text(summary))
         if samples:
-            experiment._plot_drag(member_folder, samples, p["config"])
+            experiment.plot_drag(member_folder, samples, p["config"])
         summaries.append(summary)
     return summaries
 
@@ -274,7 +275,7 @@ def write_scan(folder: Path, rows: list[dict], axes: list[str]) -> None:
     writer.writeheader()
     for row in rows:
         writer.writerow({c: ("" if row.get(c) is None else row.get(c, "")) for c in columns})
-    experiment._atomic_write(folder / "scan.csv", text.getvalue())
+    atomic.write_text(folder / "scan.csv", text.getvalue())
     fits = []
     for key, members in series_by_key(rows, axes).items():
         good = [r for r in members if not r["error"] and _finite(r["drag_mean"])]
@@ -285,7 +286,7 @@ def write_scan(folder: Path, rows: list[dict], axes: list[str]) -> None:
                          quadratic=fit_quadratic(v, f, e), power_law=fit_power_law(v, f, e)))
     summary = dict(members=len(rows), axes=axes, fits=fits,
                    failed=[r["folder"] for r in rows if r["error"]])
-    experiment._atomic_write(folder / "scan.json", experiment._json(summary))
+    atomic.write_text(folder / "scan.json", run_folder.json_text(summary))
     _plot_scan(folder, rows, axes, fits)
 
 
@@ -323,9 +324,7 @@ def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=7)
     fig.tight_layout()
-    tmp = folder / "drag_vs_velocity.png.tmp.png"
-    fig.savefig(tmp, dpi=120)
-    tmp.replace(folder / "drag_vs_velocity.png")
+    atomic.save_figure(fig, folder / "drag_vs_velocity.png", dpi=120)
 
 
 def read_scan(folder: str | Path) -> list[dict]:
@@ -463,7 +462,7 @@ def _run_single(member: dict, member_folder: Path, state: str, say) -> None:
     except experiment.RunError:
         pass  # stopped by a guard: its summary.json says why, and it is a result
     except Exception as err:  # noqa: BLE001 - reported in the table, never lost
-        experiment._atomic_write(member_folder / "error.txt", f"{type(err).__name__}: {err}")
+        atomic.write_text(member_folder / "error.txt", f"{type(err).__name__}: {err}")
 
 
 def _run_queue_in_processes(queue, say) -> None:
@@ -489,7 +488,7 @@ def _run_queue_in_processes(queue, say) -> None:
         if not (member_folder / "summary.json").exists() or (
                 member_folder / "checkpoint.npz").exists():
             last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
-            experiment._atomic_write(member_folder / "error.txt", last)
+            atomic.write_text(member_folder / "error.txt", last)
 
 
 def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
@@ -576,4 +575,4 @@ def _write_sweep(path: Path, rows: list[dict]) -> None:
     writer = csv.DictWriter(text, fieldnames=columns, lineterminator="\n", restval="")
     writer.writeheader()
     writer.writerows(rows)
-    experiment._atomic_write(path, text.getvalue())
+    atomic.write_text(path, text.getvalue())

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..io import atomic, run_folder
 from . import config as cfg
 from . import experiment
 from ..core import neighbors as nl
@@ -131,7 +132,7 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
         result["parameters"][key] = entry
     folder = Path(out_dir or config["output"]["dir"])
     folder.mkdir(parents=True, exist_ok=True)
-    experiment._atomic_write(folder / "sensitivity.json", experiment._json(result))
+    atomic.write_text(folder / "sensitivity.json", run_folder.json_text(result))
     return result
 
 

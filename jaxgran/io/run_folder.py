@@ -1,0 +1,203 @@
+"""A run's output folder: the files `jaxgran run` writes and `jaxgran resume` reads, in one
+place, each written whole or not at all (`io.atomic`) except the two that grow by whole lines
+(`timeseries.csv`, and `trajectory.dump` in `io.trajectory`).
+
+- `timeseries.csv`: `COLUMNS`, one row per sample (`write_timeseries`, `append_timeseries`,
+  `read_timeseries`);
+- `samples.npz`: the per-sample analyses (`save_samples`, `load_samples`);
+- `checkpoint.npz`: state and lists keyed by their pytree paths (`save_checkpoint`,
+  `load_checkpoint`);
+- `summary.json` and the other JSON files: strict JSON (`json_text`).
+
+What each file holds is described in `jaxgran/study/experiment.py` and docs/observables.md.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..analysis import SAMPLE_KEYS
+from ..core import neighbors as nl
+from ..core.state import State, System, replace
+from . import atomic
+
+__all__ = ["COLUMNS", "RunError", "append_timeseries", "columns", "json_text",
+           "load_checkpoint", "load_samples", "read_timeseries", "save_checkpoint",
+           "save_samples", "write_timeseries"]
+
+COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
+           "intruder_stress", "max_overlap", "wall_top", "wall_bottom")
+#: files of the analyses (`write_analyses`, `save_network`)
+
+
+class RunError(RuntimeError):
+    """A run stopped by a guard; `summary` holds what was measured until then."""
+
+
+def _rows(samples: dict) -> list[str]:
+    n = len(samples.get("step", []))
+    if n == 0:
+        return []
+    # a column an older run's file lacks (resumed with a newer jaxgran) is written as nan
+    cols = [np.asarray(samples[c]) if c in samples else np.full(n, np.nan) for c in COLUMNS]
+    return [",".join(repr(int(c[k])) if c.dtype.kind in "iu" else repr(float(c[k]))
+                     for c in cols) for k in range(n)]
+
+
+def write_timeseries(path: Path, samples: dict) -> None:
+    """The whole series, atomically (header only for no samples)."""
+    atomic.write_text(path, "\n".join([",".join(COLUMNS)] + _rows(samples)) + "\n")
+
+
+def append_timeseries(path: Path, samples: dict) -> None:
+    """Append rows with one write (whole lines; a kill can at worst cut the last line short,
+    which `resume` removes: it keeps the rows up to its checkpoint)."""
+    rows = _rows(samples)
+    if rows:
+        with open(path, "a") as fh:
+            fh.write("\n".join(rows) + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
+
+
+def read_timeseries(path: Path) -> dict:
+    """The series as numpy columns (complete rows only)."""
+    lines = Path(path).read_text().splitlines()
+    header = lines[0].split(",")
+    rows = [line.split(",") for line in lines[1:] if line.count(",") == len(header) - 1
+            and line.strip()]
+    out = {}
+    for k, name in enumerate(header):
+        values = [r[k] for r in rows]
+        out[name] = (np.array([int(v) for v in values], dtype=np.int64)
+                     if name in ("step", "n_contacts")
+                     else np.array([float(v) for v in values]))
+    return out
+
+
+def _leaves(state: State):
+    return jax.tree_util.tree_flatten(state)
+
+
+def _key_name(key) -> str:
+    for attribute in ("name", "key", "idx"):
+        if hasattr(key, attribute):
+            return str(getattr(key, attribute))
+    return str(key)
+
+
+def _named_leaves(prefix: str, tree) -> dict:
+    """`{"prefix.field.subfield": leaf}`: a pytree's leaves keyed by their paths, so that a
+    checkpoint is read by name, not by position (a field added to `State` cannot shift an
+    old checkpoint's arrays into the wrong fields)."""
+    flat, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {".".join([prefix, *(_key_name(k) for k in path)]): leaf for path, leaf in flat}
+
+
+def _read_named(data, folder: Path, prefix: str, template):
+    """The leaves of `template`'s structure from a checkpoint's named arrays.
+
+    **Raises:** `RunError` naming what is missing or left over."""
+    wanted = _named_leaves(prefix, template)
+    stored = {k for k in data.files if k.startswith(prefix + ".")}
+    missing, extra = sorted(set(wanted) - stored), sorted(stored - set(wanted))
+    if missing or extra:
+        raise RunError(f"{folder}/checkpoint.npz does not fit this jaxgran's {prefix} "
+                       f"(missing {missing[:3]}, not expected {extra[:3]}): it was written by "
+                       "another version; rerun the run from the start")
+    return [data[name] for name in wanted]
+
+
+def save_checkpoint(folder: Path, state: State, lists, info: dict,
+                    extra: dict | None = None) -> None:
+    """Everything needed to continue, in one file written atomically (`checkpoint.npz`):
+    every leaf of the state and of the neighbor lists, named by its path in the pytree
+    (`state.particles.position`, ...), jax-md's static sizes, the run's
+    bookkeeping `info` and the shapes of the system it belongs to; `extra` arrays are stored
+    as `extra_<name>` (the field sums, so that they belong to the same step)."""
+    arrays = {k: np.asarray(v) for k, v in _named_leaves("state", state).items()}
+    arrays.update({f"extra_{k}": np.asarray(v) for k, v in (extra or {}).items()})
+    arrays.update({k: np.asarray(v) for k, v in _named_leaves("lists", lists).items()})
+    j = lists.jaxmd
+    info = dict(info, jaxmd=dict(cell_list_capacity=j.cell_list_capacity,
+                                 max_occupancy=j.max_occupancy, cell_size=j.cell_size))
+    arrays["info"] = np.array(json.dumps(info))
+    atomic.save_npz(folder / "checkpoint.npz", arrays)
+
+
+def load_checkpoint(folder: Path, template: State, system: System):
+    """The state and lists saved by `save_checkpoint`, exactly.
+
+    The lists' structure (jax-md's functions) comes from a fresh allocation at the saved state
+    with the saved skin; its static sizes and every array are then those saved.
+
+    **Returns:** `(state, lists, info)`; `info["extra"]` holds the `extra` arrays.
+    **Raises:** `RunError` if the checkpoint does not belong to this system.
+    """
+    with np.load(folder / "checkpoint.npz") as data:
+        info = json.loads(str(data["info"]))
+        info["extra"] = {k[6:]: np.array(data[k]) for k in data.files if k.startswith("extra_")}
+        state_def = jax.tree_util.tree_structure(template)
+        # leaves by their paths (`_named_leaves`); checkpoints of earlier versions by position
+        by_name = any(k.startswith("state.") for k in data.files)
+        leaves = (_read_named(data, folder, "state", template) if by_name
+                  else [data[f"state{k}"] for k in range(state_def.num_leaves)])
+        # the springs' shapes follow the lists; the particles' and bodies' must match
+        fixed = (template.particles, template.bodies)
+        n_fixed = len(jax.tree_util.tree_leaves(fixed))
+        expected = [np.shape(v) for v in jax.tree_util.tree_leaves(fixed)]
+        if ([np.shape(v) for v in leaves[:n_fixed]] != expected
+                or info.get("n_grains") != system.n_grains):
+            raise RunError(f"{folder}/checkpoint.npz does not belong to this run's packing "
+                           "(different particle counts)")
+        state = jax.tree_util.tree_unflatten(state_def, [jnp.asarray(v) for v in leaves])
+        if int(state.step) != info["steps_done"]:
+            raise RunError(f"{folder}/checkpoint.npz is inconsistent (state at step "
+                           f"{int(state.step)}, bookkeeping at {info['steps_done']})")
+        fresh = nl.allocate(state, system, info["skin"])
+        jaxmd = dataclasses.replace(fresh.jaxmd, **info["jaxmd"])
+        lists_template = replace(fresh, jaxmd=jaxmd)
+        lists_def = jax.tree_util.tree_structure(lists_template)
+        list_leaves = (_read_named(data, folder, "lists", lists_template) if by_name
+                       else [data[f"lists{k}"] for k in range(lists_def.num_leaves)])
+        lists = jax.tree_util.tree_unflatten(lists_def, [jnp.asarray(v) for v in list_leaves])
+    return state, lists, info
+
+
+
+
+def save_samples(path: Path, samples: dict) -> None:
+    """`samples.npz`: the per-sample analyses (`analysis.SAMPLE_KEYS`), written atomically."""
+    atomic.save_npz(path, {k: np.asarray(samples[k]) for k in SAMPLE_KEYS
+                         if k in samples})
+
+
+def load_samples(path: Path) -> dict:
+    with np.load(path) as z:
+        return {k: np.array(z[k]) for k in z.files}
+
+
+def json_text(summary: dict) -> str:
+    """Strict JSON: NaN (no samples to average) is written as null."""
+    def clean(v):
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, dict):
+            return {k: clean(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [clean(x) for x in v]
+        return v
+
+    return json.dumps(clean(summary), indent=2, allow_nan=False)
+
+
+def columns(samples: dict) -> dict:
+    return {k: np.asarray(samples[k]) for k in COLUMNS if k in samples}
