@@ -5,12 +5,25 @@ mu = 0 and 0.5, several seeds.
 Each case is the packing protocol of `jaxgran.packing.generate` (insertion at
 `packing.insert_phi` = 0.45 in a taller channel, affine compression of walls and grain
 heights at `packing.strain_rate`, background damping `packing.viscous`, intruder of
-D = 0.05 m held at the origin) with the defaults of `configs/default.toml` except the box
-(lx = 0.4 m, target walls at +-0.15 m for phi = 0.86, ~1 270 grains) and `packing.mu`; the compression is
-recorded through `compress(on_chunk=...)`: every 2nd chunk of 100 steps above phi = 0.74
-(every 10th below, every 2nd above) the contacts of the step's last force evaluation, the pressure and the
-largest overlap. A frictional compression usually ends with the protocol's own "the packing
-jammed at phi = ..." (`PackingError`); that phi is kept.
+D = 0.05 m held at the origin) with the defaults of `configs/default.toml` except the box (lx = 0.4 m, target walls at
++-0.15 m for phi = 0.86, ~1 270 grains) and `packing.mu`. The compression is recorded through
+`compress(on_chunk=...)`, every 2nd chunk of 100 steps above phi = 0.74 (every 10th below):
+the contacts of the step's last force evaluation, the pressure, the largest overlap.
+
+Quench probes: at each phi of `PROBES` a copy of the state is relaxed at fixed walls with the
+same damping for 1000 + 1000 steps and measured after each (the compression goes on from the
+unquenched state). A probe is jammed when its pressure stays above `P_STAR` x kn d (2 N/m),
+does not drain below `DECAY` of its value after the first 1000 steps, and is held by a
+backbone: the k-core (k = 3 without friction, 2 with) holds half the grains or more. phi_J
+lies between the last unjammed probe and the first jammed one; the Hertz fit (p^(2/3) linear
+in phi over the 4 lowest jammed probes, extrapolated to p = 0) is used where it falls in
+that bracket, else the bracket's middle.
+
+The protocol pauses the compression while the largest overlap exceeds
+`packing.overlap_limit` (0.02 of a radius); a packing that holds such an overlap at rest is
+jammed, and the protocol would end with "the packing jammed at phi = ..." at that phi (the
+gap no longer shrinks while it waits). The case is stopped when the protocol has held it
+there for `STALL_CHUNKS` chunks; that phi is `phi_reached` (the protocol's stop).
 
     JAXGRAN_CPU_THREADS=1 nice -n 10 python studies/jamming/jamming.py            # all cases
     python studies/jamming/jamming.py --rate 2.5 --fractions 0.5 --mu 0 --seeds 0  # slower
@@ -62,7 +75,11 @@ DENSE_FROM = 0.74  # record every chunk from here on, every 5th below
 #: from the unquenched state
 PROBES = (0.78, 0.79, 0.80, 0.805, 0.81, 0.815, 0.82, 0.825, 0.83, 0.835, 0.84, 0.845, 0.85,
           0.86)
+#: with friction the protocol stops near 0.74-0.79: probes from 0.70 (added after seeds 0 and 1
+#: had run with PROBES only, which mostly missed the frictional range)
+PROBES_FRICTION = (0.70, 0.72, 0.73, 0.74, 0.75, 0.76, 0.77, 0.78, 0.79, 0.80)
 QUENCH = (1000, 1000)  # steps: measured after the first and after both
+FRICTION_PROBES = True  # --old-probes: PROBES also with friction (as seeds 0, 1 ran)
 DECAY = 0.1  # a probe whose pressure falls below DECAY x its first value is unjammed
 BACKBONE = 0.5  # fraction of grains in the k-core that a jammed probe needs
 P_STAR = 1e-7  # p / (kn d) below which a quenched packing counts as unjammed (2 N/m here)
@@ -229,7 +246,7 @@ def run_case(fraction, mu, rate, seed, log=print):
             f"{out['rattlers3_q2']:.2f}, overlap {out['max_overlap_q2']:.2g}")
 
     probes, stall = [], [0]
-    todo = list(PROBES)
+    todo = list(PROBES_FRICTION if (mu > 0 and FRICTION_PROBES) else PROBES)
 
     def hook(state, system, lists, params, info):
         on_chunk(state, system, lists, params, info)
@@ -269,7 +286,7 @@ def run_case(fraction, mu, rate, seed, log=print):
                    protocol=dataclasses.asdict(protocol), contact=c,
                    report={k: v for k, v in report.items() if isinstance(v, (int, float))},
                    wall_time_s=wall, probe_time_s=sum(q["probe_time_s"] for q in probes),
-                   records=len(rows),
+                   records=len(rows), probes_phi=[q["phi"] for q in probes],
                    compression_steps=rows[-1]["steps"] if rows else 0,
                    paused_chunks=sum(1 - r["compressed"] for r in rows if r["phi"] >= DENSE_FROM))
     if outcome == "jammed":
