@@ -392,20 +392,24 @@ def figure(summaries):
     import numpy as np
 
     colours = {0.0: "tab:blue", 0.5: "tab:green", 1.0: "tab:red"}
-    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), sharex=True)
+    fig, axes = plt.subplots(2, 2, figsize=(12, 8.5))
+    labelled = set()
     for s in summaries:
         col = 0 if s["mu"] == 0 else 1
         colour = colours.get(s["dumbbell_fraction"], "k")
         slow = s["strain_rate"] != 5.0
         rows = list(csv.DictReader(open(RESULTS / f"{s['case']}.csv")))
         probes = list(csv.DictReader(open(RESULTS / f"{s['case']}_probes.csv")))
+        zkey = "z_nr3" if s["mu"] == 0 else "z_nr2"
         label = None
-        if s["seed"] == 0:
+        group = (s["mu"], s["dumbbell_fraction"], slow)
+        if group not in labelled and probes and "phi" in probes[0]:
+            labelled.add(group)
             label = f"f = {s['dumbbell_fraction']:g}" + (
                 f", rate {s['strain_rate']:g}/s" if slow else "")
         if rows:
             phi = np.array([float(r["phi"]) for r in rows])
-            axes[0, col].plot(phi, [float(r["z_nr3"]) for r in rows], color=colour, lw=0.4,
+            axes[0, col].plot(phi, [float(r[zkey]) for r in rows], color=colour, lw=0.4,
                               alpha=0.35 if not slow else 0.6, ls=":" if slow else "-")
             p = np.array([float(r["p_virial"]) for r in rows])
             axes[1, col].plot(phi, np.where(p > 0, p, np.nan), color=colour, lw=0.4,
@@ -414,7 +418,7 @@ def figure(summaries):
             phi = np.array([float(q["phi"]) for q in probes])
             marker = "s" if slow else "o"
             face = "none" if slow else colour
-            axes[0, col].plot(phi, [float(q["z_nr3_q2"]) for q in probes], marker=marker,
+            axes[0, col].plot(phi, [float(q[f"{zkey}_q2"]) for q in probes], marker=marker,
                               ms=3.5, color=colour, mfc=face, lw=0.8, label=label)
             p = np.array([float(q["p_virial_q2"]) for q in probes])
             axes[1, col].plot(phi, np.where(p > 0, p, np.nan), marker=marker, ms=3.5,
@@ -422,12 +426,13 @@ def figure(summaries):
         if s.get("phi_j"):
             for ax in axes[:, col]:
                 ax.axvline(s["phi_j"], color=colour, lw=0.5, ls="--")
-        if s.get("protocol_jam_phi"):
-            axes[1, col].plot([s["protocol_jam_phi"]], [3e4], marker="v", color=colour, ms=5)
+        if s.get("phi_reached"):
+            axes[1, col].plot([s["phi_reached"]], [3e4], marker="v", color=colour, ms=5)
     for col, mu in enumerate((0.0, 0.5)):
         axes[0, col].set_title(f"compression with packing.mu = {mu:g} (rate 5/s unless "
                                "marked)", fontsize=10)
-        axes[0, col].set_ylabel("z over non-rattlers (k-core, >= 3 contacts)")
+        axes[0, col].set_ylabel("z over non-rattlers (k-core, k = %d), grains as bodies"
+                                % (3 if mu == 0 else 2))
         axes[1, col].set_ylabel("contact pressure p (N/m)")
         axes[1, col].set_yscale("log")
         axes[1, col].set_ylim(1e-2, 6e4)
@@ -436,17 +441,18 @@ def figure(summaries):
         for ax in axes[:, col]:
             for ref in (0.77, 0.80, 0.82):
                 ax.axvline(ref, color="k", lw=0.3, alpha=0.6)
-            ax.set_xlim(0.73, 0.87)
+            ax.set_xlim(0.69, 0.87)
         axes[0, col].set_ylim(2.5, 6.5)
         axes[0, col].legend(fontsize=8, loc="upper left")
         for ref, text in ((4, "iso, frictionless disks"), (6, "iso, frictionless dumbbells"),
                           (3, "iso, mu -> inf")):
             axes[0, col].axhline(ref, color="grey", lw=0.4, ls="--")
             axes[0, col].text(0.86, ref + 0.04, text, fontsize=7, color="grey", ha="right")
-    fig.suptitle("jaxgran packing protocol, lx = 0.4 m, walls to +-0.2 m, D = 0.05 m. Lines: "
-                 "records along the compression (dynamic); markers: quench probes (4000 steps "
-                 "at fixed walls); dashed: phi_J; triangles: the protocol's jam report; grey "
-                 "horizontal: p threshold", fontsize=8)
+    fig.suptitle("jaxgran packing protocol, lx = 0.4 m, walls to +-0.15 m, D = 0.05 m, rate 5/s. "
+                 "Thin lines: records along the compression (dynamic); markers: quench probes\n"
+                 "(2000 steps at fixed walls), one line per seed; dashed: each seed's phi_J; "
+                 "triangles: where the protocol stops (overlap limit); grey: p threshold; "
+                 "black: 0.77, 0.80, 0.82", fontsize=8)
     fig.tight_layout()
     fig.savefig(HERE / "jamming.png", dpi=120)
     plt.close(fig)
