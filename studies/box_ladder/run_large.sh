@@ -1,0 +1,8 @@
+#!/usr/bin/env bash
+# The box ladder's largest rungs (issue 16, Part 1): walls at +-1.2 m (about 60 000 grains),
+# run beside run.sh on the other core, as a resumable sweep into OUT/large.
+set -uo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+out="${OUT:-$here/runs}"
+export JAXGRAN_CPU_THREADS="${JAXGRAN_CPU_THREADS:-1}"
+python -m jaxgran.cli sweep "$here/configs/h1.2.toml" --out "$out/large" "$@"
