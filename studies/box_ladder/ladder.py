@@ -47,7 +47,7 @@ def collect(out_dir: str | Path, results: Path = RESULTS) -> int:
     **Returns:** the number of member folders copied."""
     out = Path(out_dir)
     count = 0
-    for member in sorted(out.glob("*/scan_*/[0-9][0-9][0-9]_*")):
+    for member in sorted(out.glob("*/scan_*/[0-9][0-9][0-9]*")):
         if not (member / "config.toml").exists():
             continue  # its packing is still being made
         target = results / member.relative_to(out)
@@ -75,7 +75,7 @@ def read_series(path: Path) -> dict:
 def load(results: Path = RESULTS) -> list[dict]:
     """Every collected member: `config`, `summary` (or None while running), `series`."""
     members = []
-    for folder in sorted(results.glob("*/scan_*/[0-9][0-9][0-9]_*")):
+    for folder in sorted(results.glob("*/scan_*/[0-9][0-9][0-9]*")):
         summary = folder / "summary.json"
         members.append(dict(
             folder=str(folder.relative_to(results)),
