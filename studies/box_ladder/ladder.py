@@ -16,8 +16,9 @@ The table, per member (`member_row`):
   `running`;
 - `slope`: dF/dX (N/m), least squares of the drag against the intruder's travel X over the
   samples after the transient (for a run stopped before the transient ended, over its
-  second half; the drag, N_c and wall forces are averaged over the same samples), with its standard error from 10 blocks of samples (the
-  spread of the blocks' own slopes / sqrt(10));
+  second half; the drag, N_c and wall forces are averaged over the same samples), with its
+  standard error from 10 blocks of samples (the spread of the blocks' own slopes /
+  sqrt(10));
 - `plateau`: the drag over the second half of the window minus the first half, against
   twice their combined block errors (`yes` when within);
 - the drag at X = 1 cm (interpolated; the stiffness test compares it), the mean drag, N_c,
@@ -148,8 +149,8 @@ def member_row(member: dict) -> dict:
 
 
 COLUMNS = ("lx x h (m)", "phi", "mu", "k_n", "dumbbells", "seed", "grains", "outcome",
-           "travel (m)", "drag (N)", "drag at X = 1 cm (N)", "last drag (N)", "dF/dX (N/m)", "plateau", "N_c", "wall top / bottom (N/m)",
-           "largest overlap / r")
+           "travel (m)", "drag (N)", "drag at X = 1 cm (N)", "last drag (N)", "dF/dX (N/m)",
+           "plateau", "N_c", "wall top / bottom (N/m)", "largest overlap / r")
 
 
 def markdown(rows: list[dict]) -> str:
@@ -160,7 +161,8 @@ def markdown(rows: list[dict]) -> str:
             f"{r['lx']:g} x {r['h']:g}", f"{r['phi']:g}", f"{r['mu']:g}", f"{r['kn']:.3g}",
             f"{r['dumbbell_fraction']:g}", str(r["seed"]), str(r["grains"]),
             r["outcome"], f"{r['travel']:.3f}", f"{r['drag_mean']:.3g} +- {r['drag_err']:.2g}",
-            f"{r['drag_at_1cm']:.3g}", f"{r['drag_last']:.3g}", f"{r['slope']:.3g} +- {r['slope_err']:.2g}",
+            f"{r['drag_at_1cm']:.3g}", f"{r['drag_last']:.3g}",
+            f"{r['slope']:.3g} +- {r['slope_err']:.2g}",
             r["plateau"] or "-", f"{r['contacts_mean']:.2f}",
             f"{r['wall_top']:.3g} / {r['wall_bottom']:.3g}", f"{r['max_overlap']:.2g}"]) + " |")
     return "\n".join(lines)
@@ -195,9 +197,37 @@ def draw(members: list[dict], path: Path) -> None:
         axes[0, col].set_ylabel("drag F_D (N)")
         axes[0, col].set_yscale("symlog", linthresh=1.0)
         axes[1, col].set_ylabel("wall normal force (N/m, mean of both)")
+        axes[1, col].set_yscale("symlog", linthresh=10.0)
         axes[1, col].set_xlabel("intruder travel X (m)")
         if labelled:
             axes[0, col].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def draw_stiffness(members: list[dict], path: Path) -> None:
+    """The stiffness test: drag against travel for each k_n, and the drag over k_n (an
+    elastic solid collapses onto one curve)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for m in sorted(members, key=lambda m: m["config"]["contact"]["kn"]):
+        c, ts = m["config"], m["series"]
+        x = c["intruder"]["velocity"] * c["run"]["dt"] * ts["step"]
+        kn = c["contact"]["kn"]
+        axes[0].plot(x, ts["drag"], lw=0.8, label=f"k_n = {kn:.0e}")
+        axes[1].plot(x, ts["drag"] / (kn / 2e9), lw=0.8)
+    axes[0].set_yscale("log")
+    axes[0].set_ylabel("drag F_D (N)")
+    axes[1].set_ylabel("F_D / (k_n / 2e9) (N)")
+    for ax in axes:
+        ax.set_xlabel("intruder travel X (m)")
+    axes[0].legend(fontsize=7)
+    axes[0].set_title("phi = 0.82, mu = 0.5, 0.6 m x walls at +-0.3 m, seed 0", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
