@@ -4,7 +4,7 @@
 # ones resumed). Large files stay in OUT (default studies/box_ladder/runs, not committed);
 # `python studies/box_ladder/ladder.py collect OUT` copies the small results into results/.
 #
-#   OUT/ladder/     walls at +-0.3 m (phi 0.80, 0.82, 3 seeds) and +-0.6 m, mu = 0.5
+#   OUT/ladder/     walls at +-0.3 m (phi 0.80, 0.82, 3 seeds) and +-0.6 m (3 seeds), mu = 0.5
 #   OUT/stiffness/  one jamming box with k_n, k_t x0.1 and x10 (stiffness.sh)
 #   OUT/variants/   the smallest box without friction, and at dumbbell fractions 0 and 1
 #   OUT/large/      walls at +-1.2 m: run_large.sh, beside this one on the other core
@@ -19,4 +19,5 @@ c="$here/configs"
 python -m jaxgran.cli sweep "$c/h0.3.toml" --out "$out/ladder" "$@"
 OUT="$out" bash "$here/stiffness.sh" "$@"
 python -m jaxgran.cli sweep "$c/h0.3.toml" "$c/h0.6.toml" --out "$out/ladder" "$@"
+python -m jaxgran.cli sweep "$c/h0.3.toml" "$c/h0.6.toml" "$c/h0.6_seeds.toml" --out "$out/ladder" "$@"
 python -m jaxgran.cli sweep "$c/h0.3_mu0.toml" "$c/h0.3_dumbbells.toml" --out "$out/variants" "$@"
