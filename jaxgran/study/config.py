@@ -22,7 +22,9 @@ from typing import Any
 
 import tomli_w
 
+from ..core.contact import ContactParams
 from ..io import atomic
+from ..packing.compression import Protocol
 
 
 class ConfigError(ValueError):
@@ -79,6 +81,10 @@ def _i(default, low=None, high=None, doc="", **kw):
 #: first run"). It shows the mechanics, not the paper's numbers (SPEC §3): at phi = 0.8 this
 #: box jams (a plug spans intruder and walls and the run stops on the overlap guard), at 0.7
 #: the intruder is mostly free.
+# one source for every default: the contact law's and the packing protocol's own dataclasses
+_CONTACT = ContactParams()
+_PROTOCOL = Protocol()
+
 SCHEMA: dict[str, dict[str, Key]] = {
     "system": {
         # random packings of these grains jam near 0.84-0.87: beyond 0.88 compression cannot go
@@ -97,17 +103,17 @@ SCHEMA: dict[str, dict[str, Key]] = {
                        doc="moment of inertia prefactor 1/2 (disk) or 2/5 (sphere, LAMMPS)"),
     },
     "contact": {
-        "kn": _f(2.0e9, 0.0, None, low_open=True, doc="normal stiffness (kg m^-1 s^-2)"),
+        "kn": _f(_CONTACT.kn, 0.0, None, low_open=True, doc="normal stiffness (kg m^-1 s^-2)"),
         # kt = 0 is refused rather than given a limit: the Coulomb cap of a sliding contact
         # rescales the spring with m_eff gamma_t / kt (contact.py, as LAMMPS's
         # gran/hertz/history), which is inf at kt = 0 and makes the spring and force NaN
-        "kt": _f(2.456e9, 0.0, None, low_open=True, doc="tangential stiffness (kg m^-1 s^-2)",
+        "kt": _f(_CONTACT.kt, 0.0, None, low_open=True, doc="tangential stiffness (kg m^-1 s^-2)",
                  why="a sliding contact's spring is rescaled with m_eff gamma_t / kt (as in "
                      "LAMMPS's gran/hertz/history), so kt = 0 gives NaN forces as soon as a "
                      "contact slides"),
-        "gamma_n": _f(8.0e6, 0.0, None, doc="normal damping ((m s)^-1)"),
-        "gamma_t": _f(8.0e6, 0.0, None, doc="tangential damping ((m s)^-1)"),
-        "mu": _f(0.5, 0.0, 10.0, doc="friction coefficient"),
+        "gamma_n": _f(_CONTACT.gamma_n, 0.0, None, doc="normal damping ((m s)^-1)"),
+        "gamma_t": _f(_CONTACT.gamma_t, 0.0, None, doc="tangential damping ((m s)^-1)"),
+        "mu": _f(_CONTACT.mu, 0.0, 10.0, doc="friction coefficient"),
     },
     "intruder": {
         "diameter": _f(0.03, 0.0, 10.0, low_open=True, doc="intruder diameter D (m)"),
@@ -129,19 +135,19 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "file": Key("", "str", doc="LAMMPS data file to run from instead of making a packing"),
         "insert_phi": _f(0.45, 0.0, 0.5, low_open=True,
                          doc="area fraction of random insertion before compression"),
-        "strain_rate": _f(5.0, 0.0, 1e4, low_open=True,
+        "strain_rate": _f(_PROTOCOL.strain_rate, 0.0, 1e4, low_open=True,
                           doc="fastest compression rate (1/s) of the gap"),
-        "mu": _f(0.0, 0.0, 10.0, doc="friction coefficient during compression and relaxation"),
-        "viscous": _f(1000.0, 0.0, 1e5, doc="background damping rate during packing (1/s)"),
-        "ke_per_grain": _f(1e-9 / 188_000, 0.0, None, low_open=True,
+        "mu": _f(_PROTOCOL.mu, 0.0, 10.0, doc="friction coefficient during compression and relaxation"),
+        "viscous": _f(_PROTOCOL.viscous, 0.0, 1e5, doc="background damping rate during packing (1/s)"),
+        "ke_per_grain": _f(_PROTOCOL.ke_per_grain, 0.0, None, low_open=True,
                            doc="relaxation threshold of kinetic energy per grain (J)"),
-        "overlap_limit": _f(0.02, 0.0, 0.5, low_open=True,
+        "overlap_limit": _f(_PROTOCOL.overlap_limit, 0.0, 0.5, low_open=True,
                             doc="largest overlap / radius that lets compression go on"),
-        "stage_ke_per_grain": _f(1e-5, 0.0, None, low_open=True,
+        "stage_ke_per_grain": _f(_PROTOCOL.stage_ke_per_grain, 0.0, None, low_open=True,
                                  doc="kinetic energy per grain that lets compression go on (J)"),
-        "stage_steps": _i(100, 1, None, doc="steps between two compression scalings"),
-        "max_steps": _i(2_000_000, 1, None, doc="most steps of compression and relaxation"),
-        "dt": _f(2e-6, 0.0, 1e-3, low_open=True, doc="time step during packing (s)"),
+        "stage_steps": _i(_PROTOCOL.stage_steps, 1, None, doc="steps between two compression scalings"),
+        "max_steps": _i(_PROTOCOL.max_steps, 1, None, doc="most steps of compression and relaxation"),
+        "dt": _f(_PROTOCOL.dt, 0.0, 1e-3, low_open=True, doc="time step during packing (s)"),
         "homogeneity_cell": _f(0.01, 0.0, None, low_open=True, doc="grid cell (m)"),
         "homogeneity_band": _f(0.05, 0.0, None, low_open=True, doc="band width (m)"),
         "homogeneity_margin": _f(0.02, 0.0, None, doc="width next to walls left out (m)"),
