@@ -39,10 +39,20 @@ class _AliasFinder(importlib.abc.MetaPathFinder, importlib.abc.Loader):
         return None
 
     def create_module(self, spec):
-        return importlib.import_module("jaxgran." + ALIASES[spec.name.partition(".")[2]])
+        module = importlib.import_module("jaxgran." + ALIASES[spec.name.partition(".")[2]])
+        # the import machinery sets the alias's spec on the module it is given; keep the
+        # real one to put back (relative imports and reload read it)
+        self._real_spec = getattr(self, "_real_spec", {})
+        self._real_spec[module.__name__] = module.__spec__
+        return module
 
     def exec_module(self, module):
-        pass  # already executed under its new name
+        # already executed under its real name: only undo what the machinery overwrote
+        real = self._real_spec.get(module.__name__)
+        if real is not None:
+            module.__spec__ = real
+            module.__loader__ = real.loader
+            module.__package__ = real.parent
 
 
 def install() -> None:

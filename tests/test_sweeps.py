@@ -267,3 +267,16 @@ def test_a_member_stopped_by_a_guard_is_done_not_resumed(packing_file, tmp_path)
     assert sweeps.member_status(member, cfg.members(config)[0][1]) == "done"
     (member / "summary.json").unlink()
     assert sweeps.member_status(member, cfg.members(config)[0][1]) == "checkpoint"
+
+
+def test_jobs_run_members_in_processes_with_the_in_process_results(packing_file, tmp_path):
+    """--jobs 2: members run as `jaxgran run` processes on cores of their own; the table is
+    the in-process one (the same program on the same machine: the same numbers)."""
+    config = scan_config(packing_file, "run.checkpoint_every=1000", "intruder.travel=0.0008")
+    here = sweeps.sweep([config], tmp_path / "here")
+    there = sweeps.sweep([config], tmp_path / "there", jobs=2)
+    assert [r["error"] for r in there] == ["", ""]
+    for a, b in zip(here, there, strict=True):
+        for key in ("drag_mean", "drag_err", "contacts_mean", "steps", "folder"):
+            assert a[key] == b[key], key
+    assert not list((tmp_path / "there").rglob("error.txt"))

@@ -40,3 +40,21 @@ def test_too_late_once_the_backend_exists():
     with pytest.raises(RuntimeError, match="comes too late"):
         threads.limit_cpu_threads(1)
     assert len(os.sched_getaffinity(0)) == allowed
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_runs_started_side_by_side_get_different_cores(tmp_path):
+    """Two processes with JAXGRAN_CPU_THREADS=1 at once: each claims a core of its own (they
+    used to land both on the first)."""
+    env = dict(os.environ, JAXGRAN_CPU_THREADS="1", JAXGRAN_CACHE_DIR=str(tmp_path))
+    code = ("import os, sys, time, jaxgran; print(sorted(os.sched_getaffinity(0)), "
+            "flush=True); time.sleep(float(sys.argv[1]))")
+    first = subprocess.Popen([sys.executable, "-c", code, "20"], env=env,
+                             stdout=subprocess.PIPE, text=True)
+    first_cores = first.stdout.readline().strip()
+    second = subprocess.run([sys.executable, "-c", code, "0"], env=env, capture_output=True,
+                            text=True, timeout=120)
+    first.kill()
+    first.wait()
+    assert second.returncode == 0, second.stderr[-2000:]
+    assert first_cores != second.stdout.strip(), (first_cores, second.stdout)

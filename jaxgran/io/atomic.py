@@ -4,15 +4,27 @@ Each writer writes to a temporary file with a unique name in the target's own fo
 processes writing the same file, e.g. two sweep workers storing one packing, never share a
 temporary file), flushes it to disk, and renames it over the target (`os.replace`, atomic on
 POSIX). A kill at any moment leaves either the previous file or the new one, never half of
-one; a failed write removes its temporary file.
+one; a failed write removes its temporary file. The file keeps the mode the target had (a new
+one gets what `open()` would give it), and a symbolic link at the target is replaced by the
+file.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
 from pathlib import Path
+
+
+def _read_umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+_UMASK = _read_umask()
 
 __all__ = ["replacing", "save_figure", "save_npz", "write_bytes", "write_text"]
 
@@ -26,6 +38,13 @@ def replacing(path: str | Path, suffix: str = ""):
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
     try:
+        # mkstemp makes the file private (0600); give it the mode the file had, or the mode
+        # open() would give a new file (0666 less the umask), so output stays shareable
+        try:
+            mode = stat.S_IMODE(os.stat(path).st_mode)
+        except FileNotFoundError:
+            mode = 0o666 & ~_UMASK
+        os.fchmod(fd, mode)
         with os.fdopen(fd, "wb") as fh:
             yield fh
             fh.flush()

@@ -14,6 +14,13 @@ short (JAX's default keeps only those above a second, and jaxgran's chunks are o
 shorter). An executable loaded from the cache is the one that was compiled, so results are
 bit-identical with and without it (tested). JAX keys entries by the program, the jax and
 jaxlib versions and the machine, so a cache shared between versions or machines is safe.
+
+Two things to know: the folder is not size-limited (JAX limits it only with the `filelock`
+package installed; a few MB per configuration run, delete the folder at any time), and an
+entry cut short by a process killed while writing it is never rewritten: JAX then warns
+("Error reading persistent compilation cache entry") and compiles that program anew each
+time, which costs time, never results. Deleting the folder clears both. Once jaxgran is
+imported the cache holds the process's other JAX programs too.
 """
 
 from __future__ import annotations

@@ -10,9 +10,11 @@ N ~ 30 000 do two cores win (benchmarks/RESULTS.md). Two one-core runs side by s
 twice the work of one two-core run.
 
 `JAXGRAN_CPU_THREADS=N` in the environment, read when jaxgran is imported (before it imports
-jax-md, whose import runs JAX's first computation), restricts the process to its first N
-allowed cores: `JAXGRAN_CPU_THREADS=1 jaxgran run config.toml`. There is no command-line flag:
-the package is imported, and the backend made, before a flag could be parsed.
+jax-md, whose import runs JAX's first computation), restricts the process to N of its allowed
+cores, the first ones no other jaxgran process has claimed (`_claim_cores`), so that runs
+started side by side get a core each: `JAXGRAN_CPU_THREADS=1 jaxgran run config.toml`. There
+is no command-line flag: the package is imported, and the backend made, before a flag could
+be parsed.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from __future__ import annotations
 import os
 
 ENVIRONMENT_VARIABLE = "JAXGRAN_CPU_THREADS"
+#: the cores this process could use when jaxgran was imported (before any restriction): the
+#: cores a sweep hands out to the processes it starts side by side, one each
+STARTING_CORES = tuple(sorted(os.sched_getaffinity(0)))
 
 
 def _backend_started() -> bool:
@@ -50,7 +55,54 @@ def limit_cpu_threads(n: int, source: str = "cpu_threads") -> None:
         raise RuntimeError(f"{source} = {n} comes too late: JAX has already made its CPU "
                            "backend with a thread pool for every core; set it before the "
                            "first computation")
-    os.sched_setaffinity(0, set(allowed[:n]))
+    os.sched_setaffinity(0, set(_claim_cores(allowed, n)))
+
+
+#: open lock files of the cores this process claimed (held until it exits)
+_CLAIMED: list = []
+
+
+def _core_lock_folder():
+    from pathlib import Path
+
+    base = os.environ.get("JAXGRAN_CACHE_DIR", "").strip()
+    root = Path(base).expanduser() if base else Path.home() / ".cache" / "jaxgran"
+    return root / "cores"
+
+
+def _claim_cores(allowed: list[int], n: int) -> list[int]:
+    """`n` of the `allowed` cores, preferring those no other jaxgran process has claimed.
+
+    Each core has a lock file (`~/.cache/jaxgran/cores/cpuK.lock`, or under
+    `$JAXGRAN_CACHE_DIR`); a process takes the first free ones (`fcntl.flock`, held until it
+    exits, even killed), so that runs started side by side with `JAXGRAN_CPU_THREADS=1` land
+    on different cores instead of all on the first. Cores beyond the free ones are taken in
+    order; where the folder cannot be written, the first `n` allowed cores.
+    """
+    import fcntl
+
+    try:
+        folder = _core_lock_folder()
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return allowed[:n]
+    chosen = []
+    for core in allowed:
+        if len(chosen) == n:
+            break
+        try:
+            fh = open(folder / f"cpu{core}.lock", "w")  # noqa: SIM115 - held for life
+        except OSError:
+            continue
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            fh.close()
+            continue
+        _CLAIMED.append(fh)
+        chosen.append(core)
+    chosen += [c for c in allowed if c not in chosen][: n - len(chosen)]
+    return sorted(chosen)
 
 
 def from_environment() -> None:

@@ -23,6 +23,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from ..io import atomic
 from ..io.lammps_data import (TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData,
                               dumbbell_pairs)
 
@@ -273,5 +274,5 @@ def save_packing_figure(atoms: AtomData, path, zoom=None, *, title: str | None =
     ax_full.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, edgecolor="k",
                                 linewidth=0.8))
     fig.suptitle(title)
-    fig.savefig(os.fspath(path), dpi=dpi)
+    atomic.save_figure(fig, os.fspath(path), dpi=dpi)
     return fig

@@ -282,8 +282,10 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
     keep = averaged(config, samples)
     drag = np.asarray(samples.get("drag", []))[keep]
     contacts = np.asarray(samples.get("n_contacts", []))[keep]
-    walls = {f"{k}_mean": float(np.mean(np.asarray(samples[k])[keep])) if len(drag)
-             else float("nan") for k in ("wall_top", "wall_bottom") if k in samples}
+    # nanmean: a run resumed from a folder older than these columns has nan rows before
+    walls = {f"{k}_mean": float(np.nanmean(np.asarray(samples[k])[keep]))
+             if np.any(np.isfinite(np.asarray(samples[k])[keep])) else float("nan")
+             for k in ("wall_top", "wall_bottom") if k in samples}
     done = int(samples["step"][-1]) if len(x) else 0
     return dict(
         drag_mean=float(drag.mean()) if len(drag) else float("nan"),

@@ -431,7 +431,7 @@ def resumable_scan(config: dict, out_dir: str | Path, jobs: int = 1,
 
 def _run_singles(work: list[tuple[dict, Path, str]], jobs: int, say) -> None:
     """Run or resume single-run members, members of one packing in one queue, `jobs` queues
-    side by side (separate processes when `jobs` > 1)."""
+    side by side (separate processes when `jobs` > 1, each on a core of its own)."""
     queues: dict = {}
     for member, member_folder, state in work:
         key = (member["packing"]["file"], packing_key(member))
@@ -441,54 +441,119 @@ def _run_singles(work: list[tuple[dict, Path, str]], jobs: int, say) -> None:
             for item in queue:
                 _run_single(*item, say)
         return
+    import queue as queue_mod
     from concurrent.futures import ThreadPoolExecutor
 
+    from ..process.threads import STARTING_CORES
+
+    # one core per job slot, from the cores jaxgran could use when it was imported (the
+    # sweep itself may have been restricted to one by JAXGRAN_CPU_THREADS)
+    cores = queue_mod.Queue()
+    for k in range(jobs):
+        cores.put(STARTING_CORES[k % len(STARTING_CORES)])
+
+    def run_queue(items):
+        core = cores.get()
+        try:
+            _run_queue_in_processes(items, core, say)
+        finally:
+            cores.put(core)
+
     with ThreadPoolExecutor(max_workers=jobs) as pool:
-        for done in [pool.submit(_run_queue_in_processes, queue, say)
-                     for queue in queues.values()]:
+        for done in [pool.submit(run_queue, items) for items in queues.values()]:
             done.result()
+
+
+class _MemberLock:
+    """An exclusive lock on a member folder (`.lock`, `fcntl.flock`) while a process of this
+    sweep runs it, so that two sweeps on one folder (or a rerun while an earlier child still
+    runs) never write one member at once. Released when the holder exits, even killed."""
+
+    def __init__(self, member_folder: Path):
+        self.path = member_folder / ".lock"
+
+    def __enter__(self) -> bool:
+        import fcntl
+
+        self.fh = open(self.path, "w")  # noqa: SIM115 - held until __exit__
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return False
+        return True
+
+    def __exit__(self, *exc):
+        self.fh.close()  # releases the lock
+
+
+def _busy(member_folder: Path) -> None:
+    atomic.write_text(member_folder / "error.txt", f"{member_folder} is being run by another "
+                      "process (its .lock is held): not run again here")
 
 
 def _run_single(member: dict, member_folder: Path, state: str, say) -> None:
     member_folder.mkdir(parents=True, exist_ok=True)
-    (member_folder / "error.txt").unlink(missing_ok=True)
-    try:
-        if state == "checkpoint":
-            say(f"  resuming {member_folder.name}")
-            experiment.resume(member_folder, quiet=True)
-        else:
-            say(f"  running {member_folder.name}")
-            experiment.run(member, member_folder, quiet=True)
-    except experiment.RunError:
-        pass  # stopped by a guard: its summary.json says why, and it is a result
-    except Exception as err:  # noqa: BLE001 - reported in the table, never lost
-        atomic.write_text(member_folder / "error.txt", f"{type(err).__name__}: {err}")
+    with _MemberLock(member_folder) as mine:
+        if not mine:
+            return _busy(member_folder)
+        (member_folder / "error.txt").unlink(missing_ok=True)
+        try:
+            if state == "checkpoint":
+                say(f"  resuming {member_folder.name}")
+                experiment.resume(member_folder, quiet=True)
+            else:
+                say(f"  running {member_folder.name}")
+                experiment.run(member, member_folder, quiet=True)
+        except Exception as err:  # noqa: BLE001 - reported in the table, never lost
+            # a guard stop wrote its summary.json (a result); anything else is an error
+            if not (member_folder / "summary.json").exists():
+                atomic.write_text(member_folder / "error.txt", f"{type(err).__name__}: {err}")
 
 
-def _run_queue_in_processes(queue, say) -> None:
+def _pinned(core: int):
+    """`preexec_fn` of a member's process: its own core, and death with the sweep (Linux:
+    a killed sweep leaves no member running, so a rerun cannot start a second writer)."""
+    import ctypes
+    import os
+    import signal
+
+    def setup():
+        os.sched_setaffinity(0, {core})
+        try:
+            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+
+    return setup
+
+
+def _run_queue_in_processes(queue, core: int, say) -> None:
     import os
     import subprocess
     import sys
 
-    env = dict(os.environ)
-    env.setdefault("JAXGRAN_CPU_THREADS", "1")  # side by side: a core each
+    env = dict(os.environ, JAXGRAN_CPU_THREADS="1")  # the one core the member is given
     for member, member_folder, state in queue:
         member_folder.mkdir(parents=True, exist_ok=True)
-        (member_folder / "error.txt").unlink(missing_ok=True)
-        if state == "checkpoint":
-            command = ["resume", str(member_folder), "--quiet"]
-        else:
-            cfg.save(dict(member, output=dict(member["output"], dir=str(member_folder))),
-                     member_folder / "config.toml")
-            command = ["run", str(member_folder / "config.toml"), "--out", str(member_folder),
-                       "--quiet"]
-        say(f"  {command[0]} {member_folder.name} (separate process)")
-        done = subprocess.run([sys.executable, "-m", "jaxgran.cli", *command], env=env,
-                              capture_output=True, text=True)
-        if not (member_folder / "summary.json").exists() or (
-                member_folder / "checkpoint.npz").exists():
-            last = (done.stderr.strip().splitlines() or [f"exit status {done.returncode}"])[-1]
-            atomic.write_text(member_folder / "error.txt", last)
+        with _MemberLock(member_folder) as mine:
+            if not mine:
+                _busy(member_folder)
+                continue
+            (member_folder / "error.txt").unlink(missing_ok=True)
+            if state == "checkpoint":
+                command = ["resume", str(member_folder), "--quiet"]
+            else:
+                cfg.save(dict(member, output=dict(member["output"], dir=str(member_folder))),
+                         member_folder / "config.toml")
+                command = ["run", str(member_folder / "config.toml"), "--out",
+                           str(member_folder), "--quiet"]
+            say(f"  {command[0]} {member_folder.name} (separate process, core {core})")
+            done = subprocess.run([sys.executable, "-m", "jaxgran.cli", *command], env=env,
+                                  capture_output=True, text=True, preexec_fn=_pinned(core))
+            if not (member_folder / "summary.json").exists():
+                last = (done.stderr.strip().splitlines()
+                        or [f"exit status {done.returncode}"])[-1]
+                atomic.write_text(member_folder / "error.txt", last)
 
 
 def sweep(configs: list[dict], out_dir: str | Path, cluster: str | None = None,
