@@ -5,8 +5,8 @@ mu = 0 and 0.5, several seeds.
 Each case is the packing protocol of `jaxgran.packing.generate` (insertion at
 `packing.insert_phi` = 0.45 in a taller channel, affine compression of walls and grain
 heights at `packing.strain_rate`, background damping `packing.viscous`, intruder of
-D = 0.05 m held at the origin) with the defaults of `configs/default.toml` except the box (lx = 0.4 m, target walls at
-+-0.15 m for phi = 0.86, ~1 270 grains) and `packing.mu`. The compression is recorded through
+D = 0.05 m held at the origin) with the defaults of `configs/default.toml` except the box
+(lx = 0.4 m, target walls at +-0.15 m for phi = 0.86, ~1 270 grains) and `packing.mu`. The compression is recorded through
 `compress(on_chunk=...)`, every 2nd chunk of 100 steps above phi = 0.74 (every 10th below):
 the contacts of the step's last force evaluation, the pressure, the largest overlap.
 
@@ -431,8 +431,8 @@ def figure(summaries):
     for col, mu in enumerate((0.0, 0.5)):
         axes[0, col].set_title(f"compression with packing.mu = {mu:g} (rate 5/s unless "
                                "marked)", fontsize=10)
-        axes[0, col].set_ylabel("z over non-rattlers (k-core, k = %d), grains as bodies"
-                                % (3 if mu == 0 else 2))
+        k_core = 3 if mu == 0 else 2
+        axes[0, col].set_ylabel(f"z over non-rattlers (k-core, k = {k_core}), grains as bodies")
         axes[1, col].set_ylabel("contact pressure p (N/m)")
         axes[1, col].set_yscale("log")
         axes[1, col].set_ylim(1e-2, 6e4)
