@@ -7,8 +7,9 @@ Each case is the packing protocol of `jaxgran.packing.generate` (insertion at
 heights at `packing.strain_rate`, background damping `packing.viscous`, intruder of
 D = 0.05 m held at the origin) with the defaults of `configs/default.toml` except the box
 (lx = 0.4 m, target walls at +-0.15 m for phi = 0.86, ~1 270 grains) and `packing.mu`. The
-compression is recorded through `compress(on_chunk=...)`, every 2nd chunk of 100 steps above phi = 0.74 (every 10th below):
-the contacts of the step's last force evaluation, the pressure, the largest overlap.
+compression is recorded through `compress(on_chunk=...)`, every 2nd chunk of 100 steps above
+phi = 0.74 (every 10th below): the contacts of the step's last force evaluation, the pressure,
+the largest overlap.
 
 Quench probes: at each phi of `PROBES` a copy of the state is relaxed at fixed walls with the
 same damping for 1000 + 1000 steps and measured after each (the compression goes on from the
