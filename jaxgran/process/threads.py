@@ -105,8 +105,42 @@ def _claim_cores(allowed: list[int], n: int) -> list[int]:
     return sorted(chosen)
 
 
+def _die_with_parent() -> None:
+    """`JAXGRAN_PARENT_PID` (set by a sweep for the member processes it starts): end this
+    process when that parent ends (Linux `PR_SET_PDEATHSIG`; elsewhere nothing)."""
+    value = os.environ.get("JAXGRAN_PARENT_PID", "").strip()
+    if not value:
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != value:  # the parent ended before the call took effect
+        os.kill(os.getpid(), signal.SIGTERM)
+
+
+def _cpu_list() -> None:
+    """`JAXGRAN_CPU_LIST=0,2`: run on exactly these cores (a sweep gives each member its own)."""
+    value = os.environ.get("JAXGRAN_CPU_LIST", "").strip()
+    if not value:
+        return
+    # a process may widen its affinity within its cgroup (a sweep's members start from the
+    # sweep's own, perhaps narrowed, set): the kernel says which cores exist for it
+    try:
+        cores = {int(v) for v in value.split(",")}
+        os.sched_setaffinity(0, cores)
+    except (ValueError, OSError):
+        raise ValueError(f"JAXGRAN_CPU_LIST must be a comma-separated list of cores of this "
+                         f"machine (0 to {os.cpu_count() - 1}), got {value!r}") from None
+
+
 def from_environment() -> None:
-    """Apply `JAXGRAN_CPU_THREADS` if it is set (and not empty)."""
+    """Apply `JAXGRAN_PARENT_PID`, `JAXGRAN_CPU_LIST` and `JAXGRAN_CPU_THREADS` if set."""
+    _die_with_parent()
+    _cpu_list()
     value = os.environ.get(ENVIRONMENT_VARIABLE, "").strip()
     if not value:
         return

@@ -510,29 +510,17 @@ def _run_single(member: dict, member_folder: Path, state: str, say) -> None:
                 atomic.write_text(member_folder / "error.txt", f"{type(err).__name__}: {err}")
 
 
-def _pinned(core: int):
-    """`preexec_fn` of a member's process: its own core, and death with the sweep (Linux:
-    a killed sweep leaves no member running, so a rerun cannot start a second writer)."""
-    import ctypes
-    import os
-    import signal
-
-    def setup():
-        os.sched_setaffinity(0, {core})
-        try:
-            ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-        except (OSError, AttributeError):
-            pass
-
-    return setup
-
-
 def _run_queue_in_processes(queue, core: int, say) -> None:
     import os
     import subprocess
     import sys
 
-    env = dict(os.environ, JAXGRAN_CPU_THREADS="1")  # the one core the member is given
+    # the member's own core, and its death with the sweep (a killed sweep leaves no member
+    # running, so a rerun cannot start a second writer): both set by the member process
+    # itself at start (`process.threads`), not by a preexec_fn, which would fork a
+    # multithreaded JAX process
+    env = dict(os.environ, JAXGRAN_CPU_LIST=str(core), JAXGRAN_CPU_THREADS="1",
+               JAXGRAN_PARENT_PID=str(os.getpid()))
     for member, member_folder, state in queue:
         member_folder.mkdir(parents=True, exist_ok=True)
         with _MemberLock(member_folder) as mine:
@@ -549,7 +537,7 @@ def _run_queue_in_processes(queue, core: int, say) -> None:
                            str(member_folder), "--quiet"]
             say(f"  {command[0]} {member_folder.name} (separate process, core {core})")
             done = subprocess.run([sys.executable, "-m", "jaxgran.cli", *command], env=env,
-                                  capture_output=True, text=True, preexec_fn=_pinned(core))
+                                  capture_output=True, text=True)
             if not (member_folder / "summary.json").exists():
                 last = (done.stderr.strip().splitlines()
                         or [f"exit status {done.returncode}"])[-1]
