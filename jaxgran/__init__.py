@@ -33,6 +33,11 @@ from .process import compile_cache as _compile_cache  # noqa: E402
 
 _compile_cache.from_environment()
 
+# jax-md's package __init__ only when something needs more than its neighbor lists
+from .process import lazy_jax_md as _lazy_jax_md  # noqa: E402
+
+_lazy_jax_md.install()
+
 # the old flat module names, before anything imports them
 from . import _compat  # noqa: E402
 
