@@ -1,4 +1,4 @@
-"""The dense-packing protocol (SPEC §2): insertion in a taller channel, affine compression
+"""The dense-packing protocol (docs/packing.md): insertion in a taller channel, affine compression
 with the engine, relaxation below the kinetic-energy threshold."""
 
 import functools

@@ -1,4 +1,5 @@
-"""Config loading and validation (SPEC §6): every key checked at load, with messages that name
+"""Config loading and validation (README, "Config files"): every key checked at load, with messages
+that name
 the key and the allowed range."""
 
 import pytest

@@ -1,4 +1,4 @@
-"""Random sequential insertion (SPEC §2): target area fraction, no overlaps, size and
+"""Random sequential insertion (docs/packing.md): target area fraction, no overlaps, size and
 orientation statistics, refused requests."""
 
 import numpy as np

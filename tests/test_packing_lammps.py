@@ -42,7 +42,8 @@ pytestmark = [
 RHO_A = 20.0
 EPS = np.finfo(np.float64).eps
 
-#: the first lines of every deck: SPEC section 6's atom style, 2D, x periodic, walls in y
+#: the first lines of every deck: the data files' atom style (docs/model.md), 2D, x periodic, walls
+#: in y
 DECK_HEAD = """units           si
 dimension       2
 atom_style      hybrid sphere molecular

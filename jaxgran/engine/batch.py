@@ -2,7 +2,7 @@
 contact parameters, one jitted `vmap`ped chunk of steps, and the batch axis sharded over the
 devices JAX sees.
 
-Design (SPEC §5):
+Design (README, "Scans"):
 
 - *One step for all members.* `integrate.run_chunk` is `vmap`ped over the leading axis of the
   state, the system (its array leaves: radii, masses, the intruder's size), the contact lists

@@ -1,6 +1,7 @@
 """Reading and writing LAMMPS data files (host side, numpy only).
 
-The files use ``atom_style hybrid sphere molecular`` (SPEC §6). Verified against LAMMPS
+The files use ``atom_style hybrid sphere molecular`` (docs/model.md, LAMMPS atom types). Verified
+against LAMMPS
 22 Jul 2025 by writing a file here, reading it in ``lmp`` and writing it back with LAMMPS's own
 ``write_data``:
 

@@ -1,4 +1,5 @@
-"""Packings: random sequential insertion of disks and dumbbells around the intruder (SPEC §2).
+"""Packings: random sequential insertion of disks and dumbbells around the intruder
+(docs/packing.md).
 
 This is the first step of the paper's protocol: phi = 0.43 directly; denser packings start from
 it in a taller channel and are compressed (`compression.py`). `make_packing` runs the whole

@@ -1,4 +1,4 @@
-"""Dense packings (SPEC §2): a loose packing in a taller channel is compressed to the target
+"""Dense packings (docs/packing.md): a loose packing in a taller channel is compressed to the target
 wall gap with the engine, then relaxed until its kinetic energy is below a threshold.
 
 The protocol, and why:
@@ -6,7 +6,8 @@ The protocol, and why:
 - **Affine compression.** Moving only the walls (the paper: "slowly moving the walls towards
   each other") compacts the grains next to the walls first; at the speeds a run can afford
   (LAMMPS at 1 m/s) the compaction fronts leave a depleted band along the middle, exactly
-  where the intruder moves (SPEC §2). Here the walls move *and* every grain's distance to the
+  where the intruder moves (docs/packing.md). Here the walls move *and* every grain's distance to
+  the
   channel's mid-plane shrinks by the same factor at the same time: before every step the y
   coordinates of disks and dumbbell centres (orientations kept) and the walls' inner surfaces
   are multiplied by `exp(-strain_rate dt)`, a uniform strain of the whole packing in y (x is
@@ -18,7 +19,7 @@ The protocol, and why:
   `overlap_limit` of a radius or the kinetic energy `stage_ke_per_grain` per grain (a safety
   near jamming; with the defaults it rarely acts).
 - **Friction** during compression and relaxation is its own knob (`mu`, default 0, as in the
-  LAMMPS packings of SPEC §2): frictionless grains slide past each other and reach a dense,
+  LAMMPS packings of docs/packing.md): frictionless grains slide past each other and reach a dense,
   isotropic state; with friction the compressed packing holds more stress at the same
   phi and dissipates more (see the closing note of the packings issue for the measured effect).
 - **Viscous damping** (`viscous`, a rate in 1/s on every grain, LAMMPS `fix viscous` per unit

@@ -1,4 +1,5 @@
-"""Configuration: TOML files with the tables and keys of SPEC §6, validated once, at load.
+"""Configuration: TOML files with the tables and keys of the README's "Config files", validated
+once, at load.
 
 A config is plain data: `{table: {key: value}}` with every key present (defaults filled in).
 `load` reads a file (or nothing: the built-in defaults), applies `--set table.key=value`
@@ -73,12 +74,14 @@ def _i(default, low=None, high=None, doc="", **kw):
     return Key(default, "int", low, high, doc=doc, **kw)
 
 
-#: every table and key, with defaults and ranges (SPEC §6 plus the packing protocol's knobs).
+#: every table and key, with defaults and ranges (the README's "Config files" plus the packing
+#: protocol's knobs).
 #: The defaults are the paper's model (contact law, grains, time step) on a small system that
 #: `jaxgran run` makes and runs in a few minutes on a laptop: about 555 grains (half of them
 #: dumbbells) at phi = 0.77 in a 0.3 m x 0.19 m channel, an intruder of 3 cm moved 5 cm at
 #: 0.25 m/s (1.5 +- 0.6 N of drag over packings, one or two grains touching it; README, "A
-#: first run"). It shows the mechanics, not the paper's numbers (SPEC §3): at phi = 0.8 this
+#: first run"). It shows the mechanics, not the paper's numbers (docs/reproduction.md): at phi =
+#: 0.8 this
 #: box jams (a plug spans intruder and walls and the run stops on the overlap guard), at 0.7
 #: the intruder is mostly free.
 # one source for every default: the contact law's and the packing protocol's own dataclasses
@@ -162,7 +165,8 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "or $JAXGRAN_PACKING_STORE; 'none' disables it)"),
     },
     "analysis": {
-        # SPEC §4's observables beyond drag and N_c; see analysis.py. Unset lengths follow the
+        # the observables of docs/observables.md beyond drag and N_c; see analysis.py. Unset
+        # lengths follow the
         # mean disk diameter d (grains.disk_diameter), as the paper's w = d.
         "angle_bin": _f(10.0, 0.0, 180.0, low_open=True,
                         doc="angular bin of N_ctheta and P_theta (deg, dividing 360)"),

@@ -5,7 +5,8 @@ batches (`batch.simulate_batch`), with one output folder per member and a scan t
 
 The scan folder holds:
 
-- `NNN_key=value.../`: each member's folder, as a single run writes it (SPEC §6:
+- `NNN_key=value.../`: each member's folder, as a single run writes it (docs/observables.md, output
+  files:
   `config.toml`, `summary.json`, `timeseries.csv`, plus `packing.data` and `drag.png`);
 - `scan.csv`: a row per member (the varied keys, drag mean and error, N_c, steps, folder);
 - `scan.json`: the fits of `F_D = F_0 + c V^2` and of a power law `F_D ~ V^n` over
