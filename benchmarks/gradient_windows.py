@@ -23,7 +23,7 @@ import jax.numpy as jnp
 from jaxgran import config as cfg
 from jaxgran import experiment
 from jaxgran import gradients as G
-from jaxgran.sensitivity import _lists, chunk_samples_for
+from jaxgran.sensitivity import chunk_samples_for, gradient_lists
 from jaxgran.simulation import default_skin
 
 
@@ -38,7 +38,7 @@ def main():
     _, system, state, _, params, _, _ = experiment.prepare_run(config)
     dt, every = config["run"]["dt"], config["run"]["sample_every"]
     skin = default_skin(system)
-    lists, state = _lists(state, system, skin)
+    lists, state = gradient_lists(state, system, skin)
     base = G.parameter_values(state, system, params, config["grains"]["areal_density"])
     name = a.wrt
     rows = []

@@ -5,6 +5,7 @@
     jaxgran sweep CONFIG [CONFIG ...] [--set ...] --out DIR [--cluster local|tcp://HOST:PORT]
                   [--jobs N]
     jaxgran sens [CONFIG] --wrt contact.mu,contact.kn [--set ...] [--out DIR] [--windows K]
+    jaxgran fit  [CONFIG] --target FILE --fit contact.mu,contact.kn [--window STEPS] [--out DIR]
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
@@ -140,6 +141,30 @@ def sens(config: dict, args) -> int:
     return 0
 
 
+def fit(config: dict, args) -> int:
+    from .packing.compression import PackingError
+    from .study.fit import FitError, fit as fit_series
+
+    try:
+        result = fit_series(config, args.target, args.fit, args.out, window=args.window,
+                            iterations=args.iterations, columns=args.columns,
+                            step_offset=args.step_offset,
+                            min_sensitivity=args.min_sensitivity, quiet=args.quiet)
+    except FitError as err:
+        refuse("fit", err)
+    except (PackingError, ValueError) as err:
+        print(f"jaxgran fit: {err}", file=sys.stderr)
+        return 2
+    print(f"misfit {result['misfit_start']:.3g} -> {result['misfit']:.3g} in "
+          f"{result['iterations']} iterations ({result['samples']} samples, "
+          f"{result['steps']} steps)")
+    for key, entry in result["parameters"].items():
+        print(f"  {key}: {entry['start']:.6g} -> {entry['value']:.6g} +- "
+              f"{entry['uncertainty']:.2g}")
+    print(f"written: {args.out or config['output']['dir']}/fit.json, fit.png")
+    return 0
+
+
 def resume(args) -> int:
     from pathlib import Path
 
@@ -263,6 +288,31 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output folder (default: output.dir)")
     p.add_argument("--windows", type=int, default=0, help="short windows for the estimate")
     p.add_argument("--window", type=int, help="steps per short window (default 10 samples)")
+    p = sub.add_parser(
+        "fit", help="fit parameters to an observed series of the force on the intruder",
+        description="Start from the config's packing and values and fit the keys of --fit "
+        "(those of `jaxgran sens`) so that the simulated force on the intruder matches the "
+        "observed series of --target (a CSV with timeseries.csv's columns, or a LAMMPS fix "
+        "ave/time file) sample by sample, by L-BFGS (optax) on gradients through windows "
+        "of --window steps. Refuses a parameter the series cannot identify. Writes fit.json "
+        "(values, uncertainties, misfit history) and fit.png.")
+    _config_arguments(p)
+    p.add_argument("--target", required=True, help="the observed series (CSV or LAMMPS)")
+    p.add_argument("--fit", required=True,
+                   help="comma-separated keys: contact.mu, contact.kn, contact.kt, "
+                   "contact.gamma_n, contact.gamma_t, intruder.velocity, intruder.diameter, "
+                   "grains.areal_density")
+    p.add_argument("--window", type=int, help="steps per differentiated window (default 1000)")
+    p.add_argument("--columns", help="the target's force columns, x[,y] (default "
+                   "intruder_fx,intruder_fy; a LAMMPS file's one or two value columns)")
+    p.add_argument("--step-offset", type=int, default=0,
+                   help="subtracted from the target's steps (a LAMMPS run that did not start "
+                   "at step 0)")
+    p.add_argument("--iterations", type=int, default=40, help="most L-BFGS iterations")
+    p.add_argument("--min-sensitivity", type=float, default=0.01,
+                   help="refuse a parameter whose 100%% change moves the series by less than "
+                   "this fraction of its RMS (default 0.01)")
+    p.add_argument("--out", help="output folder (default: output.dir)")
     p = sub.add_parser("plot", help="make the figures of an existing output folder")
     p.add_argument("dir", help="the run's output folder")
     p = sub.add_parser("resume", help="continue an interrupted run in its own folder")
@@ -296,6 +346,27 @@ def _plot(args) -> int:
     return 0
 
 
+def _check_fit_arguments(config: dict, args) -> None:
+    """Everything `jaxgran fit` can check before anything compiles (ConfigError/InputError)."""
+    from .io.series import read_force_series
+    from .study.experiment import check_config
+    from .study.sensitivity import parse_wrt
+
+    parse_wrt(args.fit, "--fit")
+    check_config(config)
+    if args.iterations < 1:
+        raise ConfigError(f"--iterations must be at least 1, got {args.iterations}")
+    if not 0 <= args.min_sensitivity < 1:
+        raise ConfigError(f"--min-sensitivity must be in [0, 1), got {args.min_sensitivity}")
+    if args.window is not None and args.window < 1:
+        raise ConfigError(f"--window must be a positive number of steps, got {args.window}")
+    series = read_force_series(args.target, args.columns, dt=config["run"]["dt"],
+                               step_offset=args.step_offset)
+    if args.window is not None and args.window % series.spacing:
+        raise ConfigError(f"--window ({args.window}) must be a multiple of the target's "
+                          f"spacing ({series.spacing} steps)")
+
+
 def _dispatch(args) -> int:
     """Run the command; input errors propagate to `main` (one line, exit status 2)."""
     if args.command == "sweep":
@@ -321,6 +392,9 @@ def _dispatch(args) -> int:
 
         parse_wrt(args.wrt)
         check_config(config)
+    if args.command == "fit":
+        _check_fit_arguments(config, args)
+        return fit(config, args)
     if args.command == "scan":
         return scan(config, args)
     if args.command == "sens":

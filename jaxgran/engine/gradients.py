@@ -50,8 +50,8 @@ from ..core.intruder import drag as drag_of
 from ..core.neighbors import max_displacement_sq
 from ..core.state import State, System, replace
 
-__all__ = ["PARAMETERS", "apply_parameters", "drag_gradient", "parameter_values",
-           "window_mean_drag"]
+__all__ = ["PARAMETERS", "apply_parameters", "check_lists", "drag_gradient",
+           "parameter_values", "window_mean_drag", "window_series"]
 
 #: the continuous parameters a gradient can be taken with respect to
 PARAMETERS = ("mu", "kn", "kt", "gamma_n", "gamma_t", "V", "D", "rho_A")
@@ -103,9 +103,10 @@ def _rebuilt(lists, state, system, skin):
     return new, replace(state, springs=nl.carry_springs(lists, new, state.springs))
 
 
-def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples):
+def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples, forces=False):
     """One chunk: rebuild the lists here, then `n_samples * sample_every` steps; returns
-    the drag summed over the masked samples and the chunk's largest displacement."""
+    the drag summed over the masked samples and the chunk's largest displacement (and with
+    `forces`, the intruder's force at every sample, `[n_samples, 2]`)."""
     state, lists = carry
     lists, state = _rebuilt(lists, state, system, skin)
 
@@ -116,10 +117,12 @@ def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples):
 
     def one_sample(s, weight):
         s, d2 = jax.lax.scan(one_step, s, None, length=sample_every)
-        return s, (weight * drag_of(s.intruder), jnp.max(d2))
+        out = (weight * drag_of(s.intruder), jnp.max(d2))
+        return s, (out + (s.intruder.force,) if forces else out)
 
-    state, (drags, moved) = jax.lax.scan(one_sample, state, mask)
-    return (state, lists), (jnp.sum(drags), jnp.max(moved), lists.overflow)
+    state, outs = jax.lax.scan(one_sample, state, mask)
+    summary = (jnp.sum(outs[0]), jnp.max(outs[1]), lists.overflow)
+    return (state, lists), (summary + (outs[2],) if forces else summary)
 
 
 @functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
@@ -204,6 +207,59 @@ def drag_gradient(state: State, system: System, lists, params: ContactParams, dt
         float(skin), bool(setup), tuple(sorted(base.items())))
     _check_lists(float(moved_sq), bool(overflow), skin)
     return float(value), {k: float(v) for k, v in grads.items()}, final
+
+
+@functools.partial(jax.jit, static_argnames=("n_windows", "n_chunks", "chunk_samples",
+                                             "sample_every", "skin", "base_items"))
+def _series(theta, state, system, lists, params, dt, n_windows, n_chunks, chunk_samples,
+            sample_every, skin, base_items):
+    base = dict(base_items)
+    state, system, params = apply_parameters(theta, state, system, params, base, dt)
+    lists, state = _rebuilt(lists, state, system, skin)
+    state = evaluate_forces(state, system, lists, params, dt, False)
+    chunk = jax.checkpoint(functools.partial(_chunk, skin=skin, sample_every=sample_every,
+                                             n_samples=chunk_samples, forces=True))
+    ones = jnp.ones((n_chunks, chunk_samples), state.particles.position.dtype)
+
+    def window(carry, _):
+        carry, (_, moved, overflow, forces) = jax.lax.scan(
+            lambda c, m: chunk(c, m, system, params, dt), carry, ones)
+        # the next window starts from this state with its dependence on theta cut: the
+        # gradient of each window's misfit holds its start fixed (truncated backpropagation)
+        return jax.lax.stop_gradient(carry), (forces.reshape(-1, 2), jnp.max(moved),
+                                              jnp.any(overflow))
+
+    (state, _), (forces, moved, overflow) = jax.lax.scan(window, (state, lists), None,
+                                                         length=n_windows)
+    return forces.reshape(-1, 2), (jnp.max(moved), jnp.any(overflow), state)
+
+
+def window_series(theta: dict, state: State, system: System, lists, params: ContactParams,
+                  base: dict, dt: float, n_windows: int, n_chunks: int, chunk_samples: int,
+                  sample_every: int, skin: float):
+    """The intruder's force at every sample of consecutive windows from step 0, a
+    differentiable function of `theta` whose gradient holds each window's start state fixed.
+
+    The run is `n_windows` windows of `n_chunks x chunk_samples x sample_every` steps; the
+    forces are evaluated at step 0 first (the run starts at the packing). Through window 0
+    the derivative is exact; a later window starts from the state the earlier ones reached
+    at `theta`, but `jax.grad` does not follow that start back (`lax.stop_gradient`): over
+    many windows the exact derivative of a chaotic trajectory grows exponentially and says
+    nothing about a misfit that a change of the parameters can reduce.
+
+    **Arguments:** as `window_mean_drag`; `base` from `parameter_values`.
+
+    **Returns:** `(forces [n_windows * n_chunks * chunk_samples, 2], (largest_displacement_sq,
+    overflow, final_state))`: sample k is the force after `(k + 1) * sample_every` steps.
+    """
+    return _series(theta, state, system, lists, params, dt, int(n_windows), int(n_chunks),
+                   int(chunk_samples), int(sample_every), float(skin),
+                   tuple(sorted(base.items())))
+
+
+def check_lists(moved_sq: float, overflow: bool, skin: float) -> None:
+    """Refuse a result computed on lists that may have missed a contact (`ValueError`)."""
+    _check_lists(moved_sq, overflow, skin)
 
 
 def _check_lists(moved_sq: float, overflow: bool, skin: float) -> None:

@@ -32,7 +32,7 @@ import numpy as np
 
 from ..io import atomic
 
-__all__ = ["run_figures", "scan_figures"]
+__all__ = ["draw_fit", "run_figures", "scan_figures"]
 
 
 def subplots(*args, **kwargs):
@@ -349,3 +349,25 @@ def scan_figures(folder: str | Path) -> list[Path]:
         axes[0].legend(fontsize=6)
         written.append(_save(fig, folder / "scan_angular.png"))
     return written
+
+
+def draw_fit(path, t, observed, start, fitted, components, keys, history) -> Path:
+    """The figure of `jaxgran fit`: the observed force components against time `[S]` with
+    the series at the start `[S, C]` and at the fitted values, and the misfit's history."""
+    n = len(components)
+    fig, axes = subplots(1, n + 1, figsize=(4.2 * (n + 1), 3.2))
+    for k, component in enumerate(components):
+        ax = axes[k]
+        ax.plot(t, observed[:, k], color="0.3", lw=2.2, label="observed")
+        ax.plot(t, start[:, k], color="tab:orange", lw=1, ls="--", label="start")
+        ax.plot(t, fitted[:, k], color="tab:blue", lw=1, label="fitted")
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel(f"F_{component} on the intruder (N)")
+        ax.legend(fontsize=7)
+    ax = axes[n]
+    ax.semilogy([h["iteration"] for h in history],
+                [max(h["misfit"], 1e-300) for h in history], "o-", ms=3)
+    ax.set_xlabel("L-BFGS iteration")
+    ax.set_ylabel("relative misfit")
+    ax.set_title(", ".join(keys), fontsize=8)
+    return _save(fig, Path(path))

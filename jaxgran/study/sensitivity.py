@@ -33,7 +33,7 @@ from ..engine.gradients import drag_gradient
 from ..engine.simulation import default_skin, simulate
 from ..core.state import replace
 
-__all__ = ["KEYS", "TRUSTED_STEPS", "parse_wrt", "sensitivity"]
+__all__ = ["KEYS", "TRUSTED_STEPS", "gradient_lists", "parse_wrt", "sensitivity"]
 
 #: windows longer than this (steps at the paper's dt) are where trajectory gradients were
 #: measured to separate from finite differences (benchmarks/RESULTS.md, issue 7)
@@ -45,15 +45,17 @@ KEYS = {"contact.mu": "mu", "contact.kn": "kn", "contact.kt": "kt",
         "intruder.velocity": "V", "intruder.diameter": "D", "grains.areal_density": "rho_A"}
 
 
-def parse_wrt(text: str | list[str]) -> list[str]:
+def parse_wrt(text: str | list[str], option: str = "--wrt") -> list[str]:
     """`"contact.mu,contact.kn"` -> the keys, checked. **Raises:** `cfg.ConfigError`."""
     keys = [k.strip() for k in (text.split(",") if isinstance(text, str) else text) if k.strip()]
     if not keys:
-        raise cfg.ConfigError("--wrt needs at least one key, e.g. --wrt contact.mu")
+        raise cfg.ConfigError(f"{option} needs at least one key, e.g. {option} contact.mu")
     for key in keys:
         if key not in KEYS:
-            raise cfg.ConfigError(f"--wrt: {key} is not a continuous parameter of the drag; "
+            raise cfg.ConfigError(f"{option}: {key} is not a continuous parameter of the drag; "
                                   f"the keys are {', '.join(KEYS)}")
+    if len(set(keys)) < len(keys):
+        raise cfg.ConfigError(f"{option}: a key is named twice ({', '.join(keys)})")
     return keys
 
 
@@ -66,8 +68,11 @@ def chunk_samples_for(total_samples: int, sample_every: int, target_steps: int =
     return best
 
 
-def _lists(state, system, skin):
-    # generous capacities: a rebuild inside the differentiated loop cannot reallocate
+def gradient_lists(state, system, skin):
+    """Contact lists for a differentiated loop, with springs emptied to match: generous
+    capacities, because a rebuild inside the differentiated loop cannot reallocate.
+
+    **Returns:** `(lists, state)`."""
     lists = nl.allocate(state, system, skin, capacity_multiplier=2.0, pair_multiplier=1.6,
                         intruder_capacity=None)
     return lists, replace(state, springs=nl.empty_springs(lists))
@@ -98,7 +103,7 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
     travelled = v * dt * every * np.arange(1, total + 1)
     mask = (travelled >= run["transient"]).astype(np.float64)
     skin = default_skin(system)
-    lists, state = _lists(state, system, skin)
+    lists, state = gradient_lists(state, system, skin)
     chunk = chunk_samples_for(total, every)
     rho = config["grains"]["areal_density"]
     say(f"jaxgran sens: d drag_mean / d {', '.join(keys)} over {steps} steps "
@@ -162,7 +167,7 @@ def _window_estimates(config, state, system, lists, params, names, skin, mask, w
                                                     sample_every=every, skin=skin,
                                                     lists=current_lists, setup=done == 0)
             done = start
-        lists_here, at = _lists(current, system, skin)
+        lists_here, at = gradient_lists(current, system, skin)
         at = replace(at, springs=nl.carry_springs(current_lists, lists_here, current.springs)
                      if current_lists is not None else at.springs)
         _, grads, _ = drag_gradient(at, system, lists_here, params, dt,
