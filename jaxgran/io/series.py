@@ -71,6 +71,10 @@ def read_force_series(path, columns=None, dt: float | None = None, step_offset: 
     wanted = _force_columns(path, names, columns, lammps=lines[0].lstrip().startswith("#"))
     step = _steps(path, names, table, dt) - int(step_offset)
     force = np.stack([table[:, names.index(c)] for c in wanted], axis=1)
+    if not np.all(np.isfinite(force)):
+        rows = np.flatnonzero(~np.all(np.isfinite(force), axis=1))
+        raise InputError(f"{path}: the force columns hold NaN or infinite values (data row "
+                         f"{rows[0] + 1}, {len(rows)} rows in all)")
     components = tuple(components or ("x", "y")[: len(wanted)])
     if len(components) != len(wanted) or not set(components) <= {"x", "y"}:
         raise InputError(f"{path}: components {components} do not match the columns {wanted}")
@@ -109,8 +113,6 @@ def _numbers(path, rows, width):
         table = np.array([[float(v) for v in row] for row in rows], dtype=np.float64)
     except ValueError as err:
         raise InputError(f"{path}: a value is not a number ({err})") from None
-    if not np.all(np.isfinite(table)):
-        raise InputError(f"{path}: the series holds NaN or infinite values")
     return table
 
 
@@ -150,6 +152,8 @@ def _steps(path, names, table, dt):
             raise InputError(f"{path}: the series gives times ('t'), not steps: the time step "
                              "run.dt is needed to place them")
         values = table[:, names.index("t")] / dt
+    if not np.all(np.isfinite(values)):
+        raise InputError(f"{path}: the step or time column holds NaN or infinite values")
     steps = np.rint(values)
     if np.max(np.abs(steps - values)) > 1e-6 * max(1.0, float(np.max(np.abs(values)))):
         raise InputError(f"{path}: the sample times are not whole numbers of steps"
