@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from jaxgran import cli, experiment, sensitivity, sweeps
+from jaxgran.study import fit as fit_module
 from jaxgran import config as cfg
 from jaxgran.inputs import config_fingerprint, read_packing, velocity_note
 from jaxgran.lammps_data import write_data
@@ -102,6 +103,10 @@ def no_work(monkeypatch):
     monkeypatch.setattr(experiment, "simulate", fail)
     monkeypatch.setattr(sweeps, "_run_group", fail)
     monkeypatch.setattr(sensitivity, "simulate", fail)
+    monkeypatch.setattr(fit_module, "_Model", fail)
+
+
+TARGET = "step,intruder_fx,intruder_fy\n100,-1.0,0.1\n200,-2.0,0.2\n"
 
 
 def argv_for(command, data, tmp_path):
@@ -114,10 +119,14 @@ def argv_for(command, data, tmp_path):
         return ["sweep", str(tmp_path / "scan.toml"), "--out", out]
     if command == "sens":
         return ["sens", "--wrt", "contact.mu", "--out", out, *sets]
+    if command == "fit":
+        (tmp_path / "target.csv").write_text(TARGET)
+        return ["fit", "--fit", "contact.mu", "--target", str(tmp_path / "target.csv"),
+                "--out", out, *sets]
     return [command, "--out", out, *sets]
 
 
-@pytest.mark.parametrize("command", ["run", "scan", "sweep", "sens"])
+@pytest.mark.parametrize("command", ["run", "scan", "sweep", "sens", "fit"])
 @pytest.mark.parametrize("case", sorted(BROKEN))
 def test_a_broken_data_file_is_one_line_and_status_2(case, command, good, tmp_path, capsys,
                                                      no_work):
@@ -130,13 +139,16 @@ def test_a_broken_data_file_is_one_line_and_status_2(case, command, good, tmp_pa
     assert not (tmp_path / "out").exists()  # nothing that looks like a result
 
 
-@pytest.mark.parametrize("command", ["run", "scan", "sens", "pack"])
+@pytest.mark.parametrize("command", ["run", "scan", "sens", "pack", "fit"])
 def test_a_broken_config_file_is_one_line_and_status_2(command, tmp_path, capsys, no_work):
     bad = tmp_path / "bad.toml"
     bad.write_text("[system\nphi = ")
     argv = [command, str(bad), "--out", str(tmp_path / "out")]
     if command == "sens":
         argv += ["--wrt", "contact.mu"]
+    if command == "fit":
+        (tmp_path / "target.csv").write_text(TARGET)
+        argv += ["--fit", "contact.mu", "--target", str(tmp_path / "target.csv")]
     status, err = outcome(argv, capsys)
     assert_refused(status, err, str(bad), "is not valid TOML")
     refused = tmp_path / "refused.toml"
@@ -279,3 +291,25 @@ def test_velocities_a_run_replaces_are_named(good, tmp_path, capsys):
     omega[1:3] = spin
     write_data(tmp_path / "used.data", atoms.replace(velocity=used, omega=omega))
     assert velocity_note(read_data(tmp_path / "used.data"), "used.data") == ""
+
+
+@pytest.mark.parametrize("args, name, message", [
+    (["--fit", "contact.friction"], "--fit", "contact.friction is not a continuous parameter"),
+    (["--fit", "contact.mu,contact.mu"], "--fit", "named twice"),
+    (["--fit", "contact.mu", "--window", "150"], "--window", "multiple of the target's spacing"),
+    (["--fit", "contact.mu", "--iterations", "0"], "--iterations", "at least 1"),
+    (["--fit", "contact.mu", "--columns", "Fx"], "target.csv", "no column Fx"),
+])
+def test_fit_arguments_are_checked_before_anything_runs(args, name, message, tmp_path, capsys,
+                                                        no_work):
+    (tmp_path / "target.csv").write_text(TARGET)
+    status, err = outcome(["fit", "--target", str(tmp_path / "target.csv"), *args,
+                           "--out", str(tmp_path / "out")], capsys)
+    assert_refused(status, err, name, message)
+    assert not (tmp_path / "out").exists()
+
+
+def test_fit_refuses_a_missing_target(tmp_path, capsys, no_work):
+    missing = tmp_path / "nowhere.csv"
+    status, err = outcome(["fit", "--target", str(missing), "--fit", "contact.kn"], capsys)
+    assert_refused(status, err, str(missing), "cannot read the target series")
