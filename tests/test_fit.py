@@ -14,6 +14,7 @@ from jaxgran.io.errors import InputError
 from jaxgran.io.lammps_data import write_data
 from jaxgran.io.lammps_run import LammpsModel, lammps_available, run_lammps
 from jaxgran.io.series import read_force_series
+from jaxgran.io.systems import squeezed_mixture
 from jaxgran.study import config as cfg
 from jaxgran.study.fit import fit
 
@@ -22,16 +23,12 @@ TRUE = dict(mu=0.5, kn=2.0e9, gamma_n=8.0e6)
 
 
 def squeezed_box():
-    """172 grains (half dumbbells) on a lattice between walls, given a converging flow
-    `v_y -= 16 y` (1/s) onto the path of a 3 cm intruder at 0.5 m/s: over 3 000 steps the
-    intruder meets grains in four oblique collisions (normal and tangential forces; the
+    """172 grains (half dumbbells) on a lattice between walls at +-0.08 m, given a converging
+    flow `v_y -= 16 y` (1/s) onto the path of a 3 cm intruder at 0.5 m/s: over 3 000 steps
+    the intruder meets grains in four oblique collisions (normal and tangential forces; the
     last slides: over the first 2 000 steps mu moves the series by only 1.6% of its RMS)."""
-    atoms = jg.lattice_atoms(lx=0.2, h=0.08, dumbbell_fraction=0.5, intruder_diameter=0.03,
-                             spacing=1.0, speed=0.05, seed=1, intruder_velocity=0.5)
-    velocity = atoms.velocity.copy()
-    mobile = (atoms.types == 1) | (atoms.types == 2)
-    velocity[mobile, 1] -= 16.0 * atoms.position[mobile, 1]
-    return atoms.replace(velocity=velocity)
+    return squeezed_mixture(intruder_velocity=0.5, lx=0.2, h=0.08, intruder_diameter=0.03,
+                            seed=1)
 
 
 def config_for(data, **contact):

@@ -294,16 +294,20 @@ def lattice_atoms(lx: float = 0.2, h: float = 0.1, dumbbell_fraction: float = 0.
                     diameter=np.array(diam), velocity=velocity, omega=omega, box=box)
 
 
-def squeezed_mixture(intruder_velocity: float = 1.0, squeeze_rate: float = 16.0) -> AtomData:
-    """The dense-parity configuration: ~2 700 grains (half dumbbells) on the lattice of a
-    0.6 m x 0.5 m box, given a converging flow `v_y -= rate * y` (1/s) that squeezes them onto
-    the path of an intruder (D = 0.05 m) moving at `intruder_velocity`: many frictional
-    contacts within a few thousand steps. Used by the LAMMPS parity test and
-    `benchmarks/parity_chaos.py`. Lobes of one dumbbell lie along a lattice row (same y), so
+def squeezed_mixture(intruder_velocity: float = 1.0, squeeze_rate: float = 16.0,
+                     lx: float = 0.6, h: float = 0.25, intruder_diameter: float = 0.05,
+                     seed: int = 0) -> AtomData:
+    """The dense-parity configuration: by default ~2 700 grains (half dumbbells) on the
+    lattice of a 0.6 m x 0.5 m box (walls at +-h), given a converging flow
+    `v_y -= rate * y` (1/s) that squeezes them onto the path of an intruder (D = 0.05 m)
+    moving at `intruder_velocity`: many frictional contacts within a few thousand steps. Used
+    by the LAMMPS parity test and `benchmarks/parity_chaos.py`; smaller boxes by the fit test
+    and the gradients notebook. Lobes of one dumbbell lie along a lattice row (same y), so
     the flow keeps each dumbbell rigid.
     """
-    atoms = lattice_atoms(lx=0.6, h=0.25, dumbbell_fraction=0.5, intruder_diameter=0.05,
-                          speed=0.05, seed=0, spacing=1.0, intruder_velocity=intruder_velocity)
+    atoms = lattice_atoms(lx=lx, h=h, dumbbell_fraction=0.5,
+                          intruder_diameter=intruder_diameter, speed=0.05, seed=seed,
+                          spacing=1.0, intruder_velocity=intruder_velocity)
     velocity = atoms.velocity.copy()
     mobile = (atoms.types == TYPE_DISK) | (atoms.types == TYPE_LOBE)
     velocity[mobile, 1] -= squeeze_rate * atoms.position[mobile, 1]

@@ -55,6 +55,8 @@ DEFAULT_WINDOW = 1000
 #: optimum (below the first the misfit is not smooth on every packing: contacts open and close)
 SENSITIVITY_STEP = 0.05
 JACOBIAN_STEP = 1e-3
+#: the lists' room (x `sensitivity.gradient_lists`'s) tried in turn where they overflow
+ROOM = (1.0, 2.0, 4.0)
 
 
 class FitError(ValueError):
@@ -92,22 +94,27 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
     names = [KEYS[k] for k in keys]
     base = parameter_values(state, system, params, config["grains"]["areal_density"])
     start = np.array([base[n] for n in names])
-    lists, state = gradient_lists(state, system, skin)
-    model = _Model(observed, plan, state, system, lists, params, base, names,
-                   config["run"]["dt"], skin)
     say(f"jaxgran fit: {', '.join(keys)} to {len(observed.step)} samples of {observed.path} "
         f"({plan['steps']} steps in {plan['n_windows']} windows of {plan['window']}; "
         f"{system.n_grains} grains)")
     t0 = time.perf_counter()
-    sensitivity = model.sensitivity(np.zeros(len(names)), SENSITIVITY_STEP)
-    weak = [(k, s) for k, s in zip(keys, sensitivity, strict=True) if not s >= min_sensitivity]
-    if weak:
-        raise FitError("; ".join(
-            f"{k} cannot be identified from this series: changing it by 100% changes the "
-            f"series by {100 * s:.2g}% of its RMS once the other parameters compensate "
-            f"(--min-sensitivity {min_sensitivity:g})" for k, s in weak)
-            + ": fit without it, or against a series in which it matters")
-    u, history = _minimize(model, len(names), iterations, tolerance, start, say)
+    for room in ROOM:
+        # a rebuild inside the differentiated loop cannot reallocate: where the grains crowd
+        # more than the start's lists allow, start again with more room (and recompile)
+        lists, at = gradient_lists(state, system, skin, room)
+        model = _Model(observed, plan, at, system, lists, params, base, names,
+                       config["run"]["dt"], skin)
+        try:
+            sensitivity = model.sensitivity(np.zeros(len(names)), SENSITIVITY_STEP)
+            _refuse_weak(keys, sensitivity, min_sensitivity)
+            u, history = _minimize(model, len(names), iterations, tolerance, start, say)
+            break
+        except _Overflow:
+            if room == ROOM[-1]:
+                raise FitError("the contact lists overflowed inside the fitted windows even "
+                               f"with {room:g}x their room: the grains crowd far beyond the "
+                               "packing's density; fit a shorter target") from None
+            say(f"  the contact lists overflowed: again with {2 * room:g}x their room")
     fitted = start * np.exp(u)
     jac, residual = model.jacobian(u, JACOBIAN_STEP)
     covariance = _covariance(jac, residual)
@@ -141,6 +148,20 @@ def _chunk_steps(state, skin, dt) -> int:
                              initial=0.0)),
                 float(np.linalg.norm(np.asarray(state.intruder.velocity))), 1e-9)
     return max(1, min(200, int(0.25 * skin / (2 * speed * dt))))
+
+
+def _refuse_weak(keys, sensitivity, min_sensitivity) -> None:
+    weak = [(k, s) for k, s in zip(keys, sensitivity, strict=True) if not s >= min_sensitivity]
+    if weak:
+        raise FitError("; ".join(
+            f"{k} cannot be identified from this series: changing it by 100% changes the "
+            f"series by {100 * s:.2g}% of its RMS once the other parameters compensate "
+            f"(--min-sensitivity {min_sensitivity:g})" for k, s in weak)
+            + ": fit without it, or against a series in which it matters")
+
+
+class _Overflow(ValueError):
+    """The lists overflowed at a rebuild inside the window (retried with more room)."""
 
 
 def _plan(observed, window, chunk_steps=200):
@@ -187,7 +208,10 @@ class _Model:
     def checked_series(self, u) -> np.ndarray:
         """The simulated series at `u` `[S, C]`, refused if the lists missed a contact."""
         forces, (moved, overflow, _) = self.series(jnp.asarray(u))
-        check_lists(float(moved), bool(overflow), self.skin)
+        if bool(overflow):
+            raise _Overflow("the contact lists overflowed at a rebuild inside the windows "
+                            "(the grains crowd beyond the packing's density)")
+        check_lists(float(moved), False, self.skin)
         return np.asarray(forces)
 
     def jacobian(self, u, step):

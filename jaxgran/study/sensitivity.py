@@ -68,13 +68,18 @@ def chunk_samples_for(total_samples: int, sample_every: int, target_steps: int =
     return best
 
 
-def gradient_lists(state, system, skin):
+def gradient_lists(state, system, skin, room: float = 1.0):
     """Contact lists for a differentiated loop, with springs emptied to match: generous
-    capacities, because a rebuild inside the differentiated loop cannot reallocate.
+    capacities (`room` times more still), because a rebuild inside the differentiated loop
+    cannot reallocate.
 
     **Returns:** `(lists, state)`."""
-    lists = nl.allocate(state, system, skin, capacity_multiplier=2.0, pair_multiplier=1.6,
-                        intruder_capacity=None)
+    lists = nl.allocate(state, system, skin, capacity_multiplier=2.0 * room,
+                        pair_multiplier=1.6 * room, intruder_capacity=None)
+    if room > 1.0:
+        lists = nl.allocate(state, system, skin, capacity_multiplier=2.0 * room,
+                            pair_multiplier=1.6 * room,
+                            intruder_capacity=int(room * lists.intruder_neighbors.shape[-1]))
     return lists, replace(state, springs=nl.empty_springs(lists))
 
 
