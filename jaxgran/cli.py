@@ -122,14 +122,16 @@ def sens(config: dict, args) -> int:
 
     try:
         result = sensitivity(config, args.wrt, args.out, windows=args.windows,
-                             window_steps=args.window, quiet=args.quiet)
+                             window_steps=args.window, quiet=args.quiet,
+                             whole_run=not args.no_whole_run)
     except (ConfigError, PackingError, ValueError) as err:
         print(f"jaxgran sens: {err}", file=sys.stderr)
         return 2
     print(f"drag_mean = {result['drag_mean']:.6g} N over {result['steps']} steps "
           f"({result['samples_averaged']} samples averaged)")
     for key, entry in result["parameters"].items():
-        line = f"  d drag_mean / d {key} (= {entry['value']:g}): {entry['gradient']:.6g}"
+        line = f"  d drag_mean / d {key} (= {entry['value']:g}): " + (
+            f"{entry['gradient']:.6g}" if "gradient" in entry else "(whole run not taken)")
         if "estimate" in entry:
             line += (f"; short-window estimate {entry['estimate']:.4g} +- "
                      f"{entry['estimate_err']:.2g} ({entry['windows']} windows of "
@@ -148,6 +150,7 @@ def fit(config: dict, args) -> int:
     try:
         result = fit_series(config, args.target, args.fit, args.out, window=args.window,
                             iterations=args.iterations, columns=args.columns,
+                            stages=args.stages,
                             step_offset=args.step_offset,
                             min_sensitivity=args.min_sensitivity, quiet=args.quiet)
     except FitError as err:
@@ -288,6 +291,9 @@ def main(argv=None) -> int:
     p.add_argument("--out", help="output folder (default: output.dir)")
     p.add_argument("--windows", type=int, default=0, help="short windows for the estimate")
     p.add_argument("--window", type=int, help="steps per short window (default 10 samples)")
+    p.add_argument("--no-whole-run", action="store_true",
+                   help="skip the gradient through the whole run (the short-window estimate "
+                   "alone, after a forward run)")
     p = sub.add_parser(
         "fit", help="fit parameters to an observed series of the force on the intruder",
         description="Start from the config's packing and values and fit the keys of --fit "
@@ -308,7 +314,11 @@ def main(argv=None) -> int:
     p.add_argument("--step-offset", type=int, default=0,
                    help="subtracted from the target's steps (a LAMMPS run that did not start "
                    "at step 0)")
-    p.add_argument("--iterations", type=int, default=40, help="most L-BFGS iterations")
+    p.add_argument("--iterations", type=int, default=40,
+                   help="most L-BFGS iterations per stage")
+    p.add_argument("--stages", type=int, default=4,
+                   help="fit the first 1/2^(S-1) of the series first, then twice as much, ... "
+                   "(default 4; 1: all at once)")
     p.add_argument("--min-sensitivity", type=float, default=0.01,
                    help="refuse a parameter whose 100%% change moves the series by less than "
                    "this fraction of its RMS (default 0.01)")
@@ -356,6 +366,8 @@ def _check_fit_arguments(config: dict, args) -> None:
     check_config(config)
     if args.iterations < 1:
         raise ConfigError(f"--iterations must be at least 1, got {args.iterations}")
+    if args.stages < 1:
+        raise ConfigError(f"--stages must be at least 1, got {args.stages}")
     if not 0 <= args.min_sensitivity < 1:
         raise ConfigError(f"--min-sensitivity must be in [0, 1), got {args.min_sensitivity}")
     if args.window is not None and args.window < 1:

@@ -38,6 +38,11 @@ class ForceSeries:
     path: str
     components: tuple  # "x", "y": which force components the columns are
 
+    def first(self, steps: int) -> "ForceSeries":
+        """The samples up to step `steps`."""
+        keep = self.step <= steps
+        return dataclasses.replace(self, step=self.step[keep], force=self.force[keep])
+
     @property
     def spacing(self) -> int:
         return int(self.step[1] - self.step[0]) if len(self.step) > 1 else int(self.step[0])

@@ -365,9 +365,14 @@ def draw_fit(path, t, observed, start, fitted, components, keys, history) -> Pat
         ax.set_ylabel(f"F_{component} on the intruder (N)")
         ax.legend(fontsize=7)
     ax = axes[n]
-    ax.semilogy([h["iteration"] for h in history],
-                [max(h["misfit"], 1e-300) for h in history], "o-", ms=3)
-    ax.set_xlabel("L-BFGS iteration")
-    ax.set_ylabel("relative misfit")
+    for stage in sorted({h.get("stage", 1) for h in history}):
+        rows = [(k, h) for k, h in enumerate(history) if h.get("stage", 1) == stage]
+        ax.semilogy([k for k, _ in rows], [max(h["misfit"], 1e-300) for _, h in rows], "o-",
+                    ms=3, label=f"first {rows[0][1]['span']} steps" if "span" in rows[0][1]
+                    else None)
+    ax.set_xlabel("L-BFGS iteration (all stages)")
+    ax.set_ylabel("relative misfit over the stage's span")
+    if any("span" in h for h in history):
+        ax.legend(fontsize=7)
     ax.set_title(", ".join(keys), fontsize=8)
     return _save(fig, Path(path))

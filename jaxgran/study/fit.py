@@ -10,7 +10,13 @@ LAMMPS `fix ave/time` file). The misfit is the relative squared error
 
 over the observed samples (the x component, and y when the file has it), minimized over the
 logarithms of the parameters (so steps are relative and values stay positive) by optax's
-L-BFGS with its zoom line search. The gradient comes from `jax.grad` through the loop
+L-BFGS with its zoom line search, in stages: first over the first eighth of the series, then
+a quarter, a half and all of it (`stages`), each stage starting from the last one's values.
+Over a short span the series depends smoothly on the parameters; over a long one a dense
+packing's series is a sequence of contact events whose timing moves with them, and a start
+30-50% off lands in a local minimum (measured on the default 555-grain packing: from
+mu = 0.35, k_n = 2.8e9 the fit of 3 000 steps at once stopped at 0.61, 1.4e9 with 12%
+misfit). The gradient comes from `jax.grad` through the loop
 (`engine.gradients.window_series`), in windows of `window` steps: within a window it is
 exact, and each window starts from the state the earlier ones reached at the current
 parameters, held fixed (the exact derivative of a long chaotic run is dominated by its
@@ -65,7 +71,8 @@ class FitError(ValueError):
 
 def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = None,
         window: int | None = None, iterations: int = 40, columns=None, step_offset: int = 0,
-        min_sensitivity: float = 0.01, tolerance: float = 1e-7, quiet: bool = False) -> dict:
+        min_sensitivity: float = 0.01, tolerance: float = 1e-7, stages: int = 4,
+        quiet: bool = False) -> dict:
     """Fit `keys` (config keys, those of `jaxgran sens`) to the observed series `target`.
 
     **Arguments:**
@@ -73,8 +80,11 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
     - `target`: the observed series (`io.series.read_force_series`; `columns`, `step_offset`).
     - `window`: steps per differentiated window (default `DEFAULT_WINDOW`, a multiple of the
       series' spacing).
-    - `iterations`: the most L-BFGS iterations; the fit stops earlier when no parameter
-      moves by more than `tolerance` (relative) in an iteration.
+    - `iterations`: the most L-BFGS iterations per stage; a stage stops earlier when no
+      parameter moves by more than `tolerance` (relative) in an iteration.
+    - `stages`: the fit matches the first 1/2^(stages-1) of the series first, then twice as
+      much, and so on to all of it, each stage starting from the last one's values (1: the
+      whole series at once).
     - `min_sensitivity`: the smallest sensitivity (see the module docstring) a fitted
       parameter may have.
 
@@ -98,16 +108,28 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
         f"({plan['steps']} steps in {plan['n_windows']} windows of {plan['window']}; "
         f"{system.n_grains} grains)")
     t0 = time.perf_counter()
+    spans = _spans(observed, stages)
     for room in ROOM:
         # a rebuild inside the differentiated loop cannot reallocate: where the grains crowd
         # more than the start's lists allow, start again with more room (and recompile)
         lists, at = gradient_lists(state, system, skin, room)
-        model = _Model(observed, plan, at, system, lists, params, base, names,
-                       config["run"]["dt"], skin)
+
+        def model_for(series, plan):
+            return _Model(series, plan, at, system, lists, params, base, names,
+                          config["run"]["dt"], skin)
+
+        model = model_for(observed, plan)
         try:
             sensitivity = model.sensitivity(np.zeros(len(names)), SENSITIVITY_STEP)
             _refuse_weak(keys, sensitivity, min_sensitivity)
-            u, history = _minimize(model, len(names), iterations, tolerance, start, say)
+            u, history = np.zeros(len(names)), []
+            for stage, span in enumerate(spans):
+                part = observed.first(span)
+                here = model if span == spans[-1] else model_for(
+                    part, _plan(part, min(plan["window"], span), plan["chunk_steps"]))
+                say(f"  stage {stage + 1} of {len(spans)}: the first {span} steps")
+                u, rows = _minimize(here, u, iterations, tolerance, start, say)
+                history += [dict(row, stage=stage + 1, span=span) for row in rows]
             break
         except _Overflow:
             if room == ROOM[-1]:
@@ -124,8 +146,9 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
                   components=list(observed.components), samples=int(len(observed.step)),
                   sample_every=plan["every"], steps=plan["steps"], window=plan["window"],
                   windows=plan["n_windows"], n_grains=system.n_grains, packing=source,
-                  misfit_start=history[0]["misfit"], misfit=history[-1]["misfit"],
-                  misfit_by_window=model.misfit_by_window(u), iterations=len(history) - 1,
+                  misfit_start=float(model.misfit(jnp.zeros(len(names)))),
+                  misfit=float(model.misfit(jnp.asarray(u))), stages=spans,
+                  misfit_by_window=model.misfit_by_window(u), iterations=len(history),
                   wall_time_s=time.perf_counter() - t0, parameters={}, history=history)
     for k, key in enumerate(keys):
         result["parameters"][key] = dict(
@@ -164,6 +187,19 @@ class _Overflow(ValueError):
     """The lists overflowed at a rebuild inside the window (retried with more room)."""
 
 
+def _spans(observed, stages: int) -> list[int]:
+    """The fitted spans of the stages: the last is the whole series, each earlier one half
+    the next (rounded up to the spacing), none shorter than 10 samples."""
+    every, last = observed.spacing, int(observed.step[-1])
+    spans = [last]
+    for _ in range(stages - 1):
+        span = math.ceil(spans[0] / 2 / every) * every
+        if span < max(10 * every, int(observed.step[0])) or span >= spans[0]:
+            break
+        spans.insert(0, span)
+    return spans
+
+
 def _plan(observed, window, chunk_steps=200):
     """Sampling, window length and number of windows for the observed steps."""
     every = observed.spacing
@@ -175,7 +211,7 @@ def _plan(observed, window, chunk_steps=200):
     n_windows = math.ceil(last / window)
     per_window = window // every
     return dict(every=every, window=window, n_windows=n_windows, steps=n_windows * window,
-                chunk=chunk_samples_for(per_window, every, chunk_steps),
+                chunk_steps=chunk_steps, chunk=chunk_samples_for(per_window, every, chunk_steps),
                 index=(observed.step // every - 1).astype(np.int64))
 
 
@@ -251,8 +287,9 @@ class _Model:
         return out
 
 
-def _minimize(model, p, iterations, tolerance, start, say):
-    """L-BFGS (optax, zoom line search) on the log-parameters from 0; returns `(u, history)`."""
+def _minimize(model, u, iterations, tolerance, start, say):
+    """L-BFGS (optax, zoom line search) on the log-parameters from `u`; returns
+    `(u, history)`."""
     import optax
 
     optimizer = optax.lbfgs()
@@ -265,7 +302,7 @@ def _minimize(model, p, iterations, tolerance, start, say):
                                           value_fn=model.misfit)
         return optax.apply_updates(u, updates), state, value
 
-    u = jnp.zeros(p)
+    u = jnp.asarray(u, jnp.float64)
     state = optimizer.init(u)
     history = []
     for k in range(iterations + 1):

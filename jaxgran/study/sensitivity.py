@@ -84,12 +84,15 @@ def gradient_lists(state, system, skin, room: float = 1.0):
 
 
 def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None,
-                windows: int = 0, window_steps: int | None = None, quiet: bool = False) -> dict:
+                windows: int = 0, window_steps: int | None = None, quiet: bool = False,
+                whole_run: bool = True) -> dict:
     """Gradients of a run's `drag_mean` with respect to `keys` (see the module docstring).
 
     **Arguments:** a resolved run config; `keys` from `KEYS`; `out_dir` (default
     `output.dir`) receives `sensitivity.json`; `windows` short windows of `window_steps`
-    steps (default 10 samples) for the estimator (0: none).
+    steps (default 10 samples) for the estimator (0: none); `whole_run=False` skips the
+    gradient through the whole run (its cost is several runs; over a long run it is not a
+    useful sensitivity anyway) and reports the forward run's `drag_mean` only.
 
     **Returns:** the content of `sensitivity.json`.
     """
@@ -114,14 +117,20 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
     say(f"jaxgran sens: d drag_mean / d {', '.join(keys)} over {steps} steps "
         f"({system.n_grains} grains)")
     t0 = time.perf_counter()
-    value, grads, _ = drag_gradient(state, system, lists, params, dt, n_chunks=total // chunk,
-                                    chunk_samples=chunk, sample_every=every, skin=skin,
-                                    wrt=names, areal_density=rho, mask=mask, setup=True)
+    if whole_run:
+        value, grads, _ = drag_gradient(state, system, lists, params, dt,
+                                        n_chunks=total // chunk, chunk_samples=chunk,
+                                        sample_every=every, skin=skin, wrt=names,
+                                        areal_density=rho, mask=mask, setup=True)
+    else:
+        _, _, samples, _ = simulate(state, system, params, dt, steps, sample_every=every,
+                                    skin=skin)
+        value, grads = float(np.sum(np.asarray(samples["drag"]) * mask) / mask.sum()), {}
     gradient_s = time.perf_counter() - t0
     result = dict(drag_mean=value, steps=steps, samples_averaged=int(mask.sum()),
                   n_grains=system.n_grains, gradient_wall_time_s=gradient_s,
                   packing=source, parameters={})
-    if steps > TRUSTED_STEPS:
+    if steps > TRUSTED_STEPS and whole_run:
         result["warning"] = (
             f"the run has {steps} steps: trajectory gradients of this chaotic flow were measured "
             f"to leave the finite differences beyond a few thousand steps (beyond {TRUSTED_STEPS} "
@@ -137,7 +146,7 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
         entry = dict(value=float(config[table][field] if not isinstance(config[table][field],
                                                                          list)
                                  else config[table][field][0]),
-                     gradient=grads[name])
+                     **({"gradient": grads[name]} if whole_run else {}))
         entry.update(estimates.get(name, {}))
         result["parameters"][key] = entry
     folder = Path(out_dir or config["output"]["dir"])
