@@ -8,8 +8,9 @@ fewer kernel evaluations, since the dense rows were padded to the most crowded r
 scatter-add (see benchmarks/RESULTS.md).
 
 On the CPU in float64 `grain_forces` runs the same law as one C++ loop (`native.py`; the whole
-step 1.8-3.4x faster, benchmarks/RESULTS.md); `jax_grain_forces` is the JAX law, the reference
-and the gradient.
+step 1.8-3.4x faster, benchmarks/RESULTS.md), and its gradient as a second C++ loop, the vjp
+by hand (`native.grain_forces_vjp`); `jax_grain_forces` is the JAX law, the reference (its vjp
+the gradient elsewhere, and the backward pass with `NATIVE_BACKWARD = False`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from . import native
 from .contact import ContactParams, PairResult, hertz_history
 from .neighbors import ContactLists, minimum_image
 from .state import System
+
+#: whether `grain_forces`'s backward pass on the CPU is the native vjp kernel (True) or the JAX
+#: law's vjp (False: for comparisons; read when a function is traced)
+NATIVE_BACKWARD = True
 
 
 def materialize(arrays, one):
@@ -70,7 +75,8 @@ def grain_forces(position, velocity, spin, spring, lists: ContactLists, system: 
     """Total grain-grain and grain-wall contact force and torque on each mobile disk.
 
     On the CPU in float64 this is the native kernel (`native.py`) where it is available, with
-    the JAX law's vjp as its gradient; elsewhere the JAX law (`jax_grain_forces`).
+    the native vjp kernel as its gradient (the JAX law's vjp on other platforms, or with
+    `NATIVE_BACKWARD = False`); elsewhere the JAX law (`jax_grain_forces`).
 
     **Returns:** `(force [n_mobile, 2], torque [n_mobile], spring [2, K])`.
     """
@@ -104,7 +110,22 @@ def _jax_law_backward(update_spring, args, cotangent):
     return vjp(cotangent)
 
 
-_native_or_jax.defvjp(_native_forward, _jax_law_backward)
+def _native_backward(update_spring, args, cotangent):
+    # the vjp kernel recomputes each pair's forward from the saved inputs, then its adjoint;
+    # the same cotangent structure as the JAX law's vjp, which other platforms lower
+    if not NATIVE_BACKWARD:
+        return _jax_law_backward(update_spring, args, cotangent)
+
+    def on_cpu(args, cotangent):
+        return native.grain_forces_vjp(*args, cotangent, update_spring)
+
+    def elsewhere(args, cotangent):
+        return _jax_law_backward(update_spring, args, cotangent)
+
+    return jax.lax.platform_dependent(args, cotangent, cpu=on_cpu, default=elsewhere)
+
+
+_native_or_jax.defvjp(_native_forward, _native_backward)
 
 
 def jax_grain_forces(position, velocity, spin, spring, lists: ContactLists, system: System,

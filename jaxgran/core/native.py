@@ -10,10 +10,15 @@ and scatters its force into the particles as it goes, as LAMMPS's pair styles do
 was jax-md's `update` (57 ms of a 65 ms rebuild at N = 33 122), a quarter of a run once the
 forces were native; the cell list in C++ gives the same pair set.
 
-What stays in JAX: the law itself is `contact.hertz_history`, which the kernel mirrors line by
-line (the tests compare the two to rounding); gradients (`jax.grad` runs the JAX law's vjp,
-`forces.grain_forces`); every platform other than the CPU; float32 states; and every analysis
-that needs per-pair results (`forces.grain_pairs`).
+The gradient: `grain_forces_vjp` is the forward kernel's vjp, derived by hand and written in
+the same C++ style (each pair's forward recomputed, then its adjoint); `forces.grain_forces`
+uses it as its backward pass in place of the JAX law's vjp, for the same reason as the forward
+(benchmarks/RESULTS.md, "native backward pass").
+
+What stays in JAX: the law itself is `contact.hertz_history`, which the kernels mirror line by
+line (the tests compare the forces and the vjp to the JAX law's to rounding); every platform
+other than the CPU; float32 states; and every analysis that needs per-pair results
+(`forces.grain_pairs`).
 
 Build: the first use compiles the source with the C++ compiler (`$CXX`, else `c++`) against
 jaxlib's FFI headers, `-O3 -march=native`, into a cache directory (`$JAXGRAN_CACHE_DIR`, else
@@ -46,16 +51,18 @@ import numpy as np
 ENVIRONMENT_VARIABLE = "JAXGRAN_NATIVE"
 MODES = ("auto", "off", "require")
 TARGET = "jaxgran_grain_forces"
+VJP_TARGET = "jaxgran_grain_forces_vjp"
 HALF_LIST_TARGET = "jaxgran_half_list"
 SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
 #: how the calls batch under jax.vmap: the kernels take leading batch dimensions and loop over
 #: the members themselves
 VMAP_METHOD = "broadcast_all"
 # -mprefer-vector-width=512: the law loop ran 1.2x faster in 512-bit vectors than in GCC's
-# default 256 on this project's AVX-512 CPU (a no-op where there is none); -w: jaxlib's FFI
-# headers warn under GCC 12
-FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-std=c++17",
-         "-shared", "-fPIC", "-w")
+# default 256 on this project's AVX-512 CPU (a no-op where there is none); -fopenmp-simd: the
+# `omp simd reduction` pragma of the vjp loop (vectorized sums of the parameters' cotangents;
+# no OpenMP runtime); -w: jaxlib's FFI headers warn under GCC 12
+FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp-simd",
+         "-std=c++17", "-shared", "-fPIC", "-w")
 
 
 class NativeBuildError(RuntimeError):
@@ -145,6 +152,9 @@ def _load() -> str | None:
         library = ctypes.cdll.LoadLibrary(str(build()))
         jax.ffi.register_ffi_target(TARGET, jax.ffi.pycapsule(library.JaxgranGrainForces),
                                     platform="cpu")
+        jax.ffi.register_ffi_target(VJP_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranGrainForcesVjp),
+                                    platform="cpu")
         jax.ffi.register_ffi_target(HALF_LIST_TARGET,
                                     jax.ffi.pycapsule(library.JaxgranHalfList), platform="cpu")
     except (NativeBuildError, OSError, AttributeError) as error:
@@ -161,14 +171,33 @@ def available() -> bool:
     return _load() is None
 
 
+def _float_inputs(position, velocity, spin, spring, lists, system, params, dt):
+    """The kernels' float operands, in their order: `position`, `velocity` `[N, 2]`, `spin`
+    `[N]`, `spring` `[2, K]`, `radius_i`, `radius_j`, `m_eff`, `reduced_radius` `[K]`, the
+    mobile radii `[n_mobile]` and the scalars `[8]` (kn kt gamma_n gamma_t mu dt lx ly).
+
+    A function of the pytrees so that `jax.vjp` of it carries the vjp kernel's cotangents back
+    to the structure `jax.vjp` of the JAX law gives (`lx` and `ly` are static fields of the
+    `System`: their cotangents stop here)."""
+    f64 = jnp.float64
+    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
+        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
+        system.ly)])
+    return (position, velocity, spin, spring, lists.radius_i, lists.radius_j, lists.m_eff,
+            lists.reduced_radius, system.radius[:system.n_mobile].astype(f64), scalars)
+
+
+def _attributes(system, update_spring: bool) -> dict:
+    return dict(periodic_y=np.int64(bool(system.periodic_y)),
+                update_spring=np.int64(bool(update_spring)))
+
+
 def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
                  update_spring: bool):
     """The kernel's `(force [n_mobile, 2], torque [n_mobile], spring [2, K])`, the same as
     `forces.grain_forces`'s JAX path (float64 only; call only where `available()`)."""
     f64 = jnp.float64
-    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
-        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
-        system.ly)])
+    floats = _float_inputs(position, velocity, spin, spring, lists, system, params, dt)
     n_mobile = system.n_mobile
     out_types = (
         jax.ShapeDtypeStruct((n_mobile, 2), f64),
@@ -176,12 +205,31 @@ def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
         jax.ShapeDtypeStruct(spring.shape, f64),
     )
     call = jax.ffi.ffi_call(TARGET, out_types, vmap_method=VMAP_METHOD)
-    return call(
-        position, velocity, spin, spring, lists.pair_i.astype(jnp.int32),
-        lists.pair_j.astype(jnp.int32), lists.radius_i, lists.radius_j,
-        lists.m_eff, lists.reduced_radius, system.radius[:n_mobile].astype(f64), scalars,
-        periodic_y=np.int64(bool(system.periodic_y)), update_spring=np.int64(bool(update_spring)),
-    )
+    return call(*floats[:4], lists.pair_i.astype(jnp.int32), lists.pair_j.astype(jnp.int32),
+                *floats[4:], **_attributes(system, update_spring))
+
+
+def grain_forces_vjp(position, velocity, spin, spring, lists, system, params, dt, cotangent,
+                     update_spring: bool):
+    """The vjp of `grain_forces` by the native vjp kernel.
+
+    **Arguments:** `grain_forces`'s arguments; `cotangent`: the cotangents of its outputs,
+    `(force [n_mobile, 2], torque [n_mobile], spring [2, K])`.
+
+    **Returns:** the cotangents of `(position, velocity, spin, spring, lists, system, params,
+    dt)`, the same structure as `jax.vjp` of `forces.jax_grain_forces` returns (zeros, or
+    float0 for integers, where the law does not depend on a leaf). Float64 only; call only
+    where `available()`.
+    """
+    floats, back = jax.vjp(_float_inputs, position, velocity, spin, spring, lists, system,
+                           params, dt)
+    out_types = tuple(jax.ShapeDtypeStruct(a.shape, jnp.float64) for a in floats)
+    call = jax.ffi.ffi_call(VJP_TARGET, out_types, vmap_method=VMAP_METHOD)
+    g_force, g_torque, g_spring = (jnp.asarray(c, jnp.float64) for c in cotangent)
+    g_floats = call(*floats[:4], lists.pair_i.astype(jnp.int32),
+                    lists.pair_j.astype(jnp.int32), *floats[4:], g_force, g_torque, g_spring,
+                    **_attributes(system, update_spring))
+    return back(tuple(g_floats))
 
 
 def half_list(position, system, skin, capacity: int):

@@ -1,13 +1,14 @@
 // jaxgran's native CPU kernels, XLA FFI custom calls (Python side in jaxgran/core/native.py, which
 // compiles this file): the grain-pair contact forces of one step in one pass over the half
-// list (`JaxgranGrainForces`), and the half list itself at a rebuild (`JaxgranHalfList`,
-// further down). Both take leading batch dimensions (jax.vmap, "broadcast_all").
+// list (`JaxgranGrainForces`), their vjp (`JaxgranGrainForcesVjp`, the backward pass of
+// jax.grad), and the half list itself at a rebuild (`JaxgranHalfList`, further down). All take
+// leading batch dimensions (jax.vmap, "broadcast_all").
 //
 // The same law as jaxgran/core/contact.py (`hertz_history`, LAMMPS `gran/hertz/history`,
 // dampflag = 1), written once more as one loop because XLA's CPU compiler splits the JAX law
 // into about 20 loops over the pair slots that each re-read the gathered inputs. Every line
 // below mirrors a line of `hertz_history` and `forces.grain_forces`; the tests compare the two
-// to rounding. Gradients and GPUs use the JAX law.
+// to rounding. GPUs use the JAX law.
 //
 // With del = x_i - x_j (minimum image), r = |del|, vr = v_i - v_j, spins w about z:
 //   xi        = r_i + r_j - r                                 contact iff xi > 0
@@ -229,6 +230,467 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
 }
 
 // ---------------------------------------------------------------------------------------
+// The vjp of JaxgranGrainForces (`JaxgranGrainForcesVjp`): given the forward's inputs and the
+// cotangents of its outputs (force, torque, spring), the cotangents of its float inputs, as
+// jax.vjp of `forces.jax_grain_forces` gives them (the tests compare the two to rounding).
+// Reverse mode by hand: each pair's forward is recomputed (nothing is stored between the two
+// passes), then walked backwards; each block of adjoint lines is headed by the forward line
+// it differentiates. Branches are the forward's: the derivative is that of the branch taken,
+// as jnp.where gives (none through the conditions). With g_v the cotangent of v, backwards:
+//   outputs where(touching, ., 0)     cotangents reach only the pairs that touch
+//   F = del ccel + F_t                g_del += g_F ccel, g_ccel = g_F . del, g_F_t = g_F
+//   t = (del_y F_t,x - del_x F_t,y) / r                          (torque per radius)
+//   F_t = scale F_t0                  scale = ratio sliding with a spring, 0 sliding
+//                                     without, 1 sticking: g_ratio only in the first case
+//   s_out = ratio (s + slip) - slip   where rescaled, else s;  slip = m_eff gamma_t vtr / k_t
+//   ratio = mu |ccel r| / |F_t0|      (where sliding; d|a|/da = +1 at 0, as JAX's abs)
+//   F_t0 = -polyhertz (k_t s + m_eff gamma_t vtr)
+//   s = s1 - del (s1 . del) / r^2, s1 = s0 + vtr dt    (update_spring; else s = s0)
+//   ccel = polyhertz (k_n xi / r - m_eff gamma_n vnnr / r^2),  polyhertz = sqrt(xi R*)
+//   vtr = vr - del vnnr / r^2 + (r_i w_i + r_j w_j) / r (del_y, -del_x),  vnnr = vr . del
+//   xi = r_i + r_j - r, r = sqrt(del . del),  del = x_i - x_j - L round((x_i - x_j) / L)
+// then the transpose of the gathers (scatters into particles) and of the force scatter (a
+// gather of the particles' cotangents). The sums run in the forward's order, not JAX's
+// transpose's: the results agree with JAX's to rounding, not bit for bit.
+
+// Cotangents of one pair's inputs, and the forward torque per radius (for the radius
+// cotangent of torque = r_m sum t).
+struct PairGrad {
+  double dx, dy, vrx, vry, wi, wj;       // gathered differences and spins
+  double ri, rj, meff, red, sx, sy;      // per-slot inputs and the incoming spring
+  double kn, kt, gamma_n, gamma_t, mu, dt, lx, ly;  // the scalars (summed over pairs)
+  double t;                              // forward: torque per radius
+};
+
+// Per-pair adjoint of pair_law: the same inputs plus the cotangents of its outputs (force on
+// i gfx, gfy; torque per radius gt; spring gsx, gsy). Branch-free like pair_law (bitwise `&`
+// for the conditions, selects only). no-trapping-math, here and in law_vjp_loop only (the
+// forward kernel is compiled as before): under trapping math GCC does not evaluate both
+// sides of a floating-point select, and without AVX-512's masks the loop did not vectorize
+// at all (the kernel 1.5x slower on an AVX2 CPU). The values are the same; only the FP
+// exception flags, which nothing reads, may differ.
+template <bool periodic_y, bool update_spring>
+__attribute__((optimize("no-trapping-math"))) inline PairGrad pair_law_vjp(
+    const Law& law, double dx, double dy, double vrx, double vry, double wi, double wj,
+    double ri, double rj, double meff, double reduced, bool cand, double sx0, double sy0,
+    double gfx, double gfy, double gt, double gsx, double gsy) {
+  // ---- forward, as pair_law, keeping the intermediates the adjoint needs
+  const double image_x = std::nearbyint(dx * law.inv_lx);
+  dx = dx - law.lx * image_x;
+  double image_y = 0.0;
+  if constexpr (periodic_y) {
+    image_y = std::nearbyint(dy * law.inv_ly);
+    dy = dy - law.ly * image_y;
+  }
+  double rsq = dx * dx + dy * dy;
+  const double radsum = ri + rj;
+  const bool touching = cand & (rsq < radsum * radsum);
+  rsq = touching ? rsq : 1.0;
+  const double r = std::sqrt(rsq);
+  const double rinv = 1.0 / r;
+  const double rsqinv = rinv * rinv;
+  const double overlap = touching ? radsum - r : 0.0;
+  const double vnnr = vrx * dx + vry * dy;
+  const double vtx = vrx - dx * vnnr * rsqinv;
+  const double vty = vry - dy * vnnr * rsqinv;
+  const double spin_sum = ri * wi + rj * wj;
+  const double wr = spin_sum * rinv;
+  const double vtrx = vtx + dy * wr;
+  const double vtry = vty - dx * wr;
+  // the safe argument of contact.py: sqrt(1) where not touching, so its adjoint stays finite
+  const double root = std::sqrt(touching ? overlap * reduced : 1.0);
+  const double polyhertz = touching ? root : 0.0;
+  const double damp = meff * law.gamma_n * vnnr * rsqinv;
+  const double bracket = law.kn * overlap * rinv - damp;
+  const double ccel = polyhertz * bracket;
+  double s1x = sx0, s1y = sy0;  // after the slip is accumulated
+  if constexpr (update_spring) {
+    s1x = sx0 + vtrx * law.dt;
+    s1y = sy0 + vtry * law.dt;
+  }
+  const bool has_spring = s1x * s1x + s1y * s1y != 0.0;
+  double s2x = s1x, s2y = s1y, s_dot_del = 0.0, rsht = 0.0;  // after the projection
+  if constexpr (update_spring) {
+    s_dot_del = s1x * dx + s1y * dy;
+    rsht = s_dot_del * rsqinv;
+    s2x = s1x - rsht * dx;
+    s2y = s1y - rsht * dy;
+  }
+  const double damp_t = meff * law.gamma_t;
+  const double elastic_x = law.kt * s2x + damp_t * vtrx;
+  const double elastic_y = law.kt * s2y + damp_t * vtry;
+  const double fsx = -polyhertz * elastic_x;
+  const double fsy = -polyhertz * elastic_y;
+  const double fs_sq = fsx * fsx + fsy * fsy;
+  const double normal = ccel * r;
+  const double fn = law.mu * std::fabs(normal);
+  const bool sliding = fs_sq > fn * fn;
+  const double cap_arg = sliding ? fs_sq : 1.0;
+  const double inv_fs = 1.0 / std::sqrt(cap_arg);
+  const double ratio = fn * inv_fs;
+  const double gt_over_kt = law.gamma_t / law.kt;
+  const double slip = meff * gt_over_kt;
+  const double slipx = slip * vtrx;
+  const double slipy = slip * vtry;
+  const bool rescale = sliding & has_spring;
+  const double scale = sliding ? (has_spring ? ratio : 0.0) : 1.0;
+  const double fs2x = fsx * scale;
+  const double fs2y = fsy * scale;
+  const double t = touching ? rinv * (dy * fs2x - dx * fs2y) : 0.0;
+
+  // ---- backward, from the outputs up
+  // outputs = where(touching, ., 0): nothing flows into a pair that does not touch (every
+  // intermediate above is finite there, so the zeros stay zeros)
+  gfx = touching ? gfx : 0.0;
+  gfy = touching ? gfy : 0.0;
+  gt = touching ? gt : 0.0;
+  gsx = touching ? gsx : 0.0;
+  gsy = touching ? gsy : 0.0;
+  // F = del ccel + fs2
+  double g_dx = gfx * ccel, g_dy = gfy * ccel;
+  double g_ccel = gfx * dx + gfy * dy;
+  double g_fs2x = gfx, g_fs2y = gfy;
+  // t = rinv (dy fs2x - dx fs2y)
+  double g_rinv = gt * (dy * fs2x - dx * fs2y);
+  const double gt_rinv = gt * rinv;
+  g_dy += gt_rinv * fs2x;
+  g_dx -= gt_rinv * fs2y;
+  g_fs2x += gt_rinv * dy;
+  g_fs2y -= gt_rinv * dx;
+  // fs2 = fs scale
+  double g_fsx = g_fs2x * scale, g_fsy = g_fs2y * scale;
+  const double g_scale = g_fs2x * fsx + g_fs2y * fsy;
+  // scale = ratio where rescale (sliding with a spring), else a constant;
+  // s_out = rescale ? ratio (s2 + slip) - slip : s2
+  const double g_ratio = rescale ? g_scale + gsx * (s2x + slipx) + gsy * (s2y + slipy) : 0.0;
+  double g_s2x = rescale ? gsx * ratio : gsx;
+  double g_s2y = rescale ? gsy * ratio : gsy;
+  const double g_slipx = rescale ? gsx * ratio - gsx : 0.0;
+  const double g_slipy = rescale ? gsy * ratio - gsy : 0.0;
+  // slip_{x,y} = slip vtr_{x,y}, slip = meff (gamma_t / kt)
+  double g_vtrx = g_slipx * slip, g_vtry = g_slipy * slip;
+  const double g_slip = g_slipx * vtrx + g_slipy * vtry;
+  double g_meff = g_slip * gt_over_kt;
+  const double g_gt_over_kt = g_slip * meff;
+  double g_gamma_t = g_gt_over_kt / law.kt;
+  double g_kt = -g_gt_over_kt * law.gamma_t / (law.kt * law.kt);
+  // ratio = fn inv_fs, inv_fs = cap_arg^(-1/2): d inv_fs / d cap_arg = -inv_fs / (2 cap_arg)
+  const double g_fn = g_ratio * inv_fs;
+  const double g_cap_arg = g_ratio * fn * (-0.5 * (inv_fs / cap_arg));
+  // cap_arg = sliding ? fs_sq : 1
+  const double g_fs_sq = sliding ? g_cap_arg : 0.0;
+  // fn = mu |normal|, normal = ccel r (d|a|/da = +1 at a = 0, as JAX's abs)
+  const double g_mu = g_fn * std::fabs(normal);
+  const double g_normal = normal >= 0.0 ? g_fn * law.mu : -(g_fn * law.mu);
+  g_ccel += g_normal * r;
+  double g_r = g_normal * ccel;
+  // fs_sq = fsx^2 + fsy^2
+  g_fsx += 2.0 * fsx * g_fs_sq;
+  g_fsy += 2.0 * fsy * g_fs_sq;
+  // fs = -polyhertz elastic, elastic = kt s2 + damp_t vtr
+  double g_polyhertz = -(g_fsx * elastic_x + g_fsy * elastic_y);
+  const double g_elastic_x = -polyhertz * g_fsx, g_elastic_y = -polyhertz * g_fsy;
+  g_kt += g_elastic_x * s2x + g_elastic_y * s2y;
+  g_s2x += g_elastic_x * law.kt;
+  g_s2y += g_elastic_y * law.kt;
+  const double g_damp_t = g_elastic_x * vtrx + g_elastic_y * vtry;
+  g_vtrx += g_elastic_x * damp_t;
+  g_vtry += g_elastic_y * damp_t;
+  // damp_t = meff gamma_t
+  g_meff += g_damp_t * law.gamma_t;
+  g_gamma_t += g_damp_t * meff;
+  // s2 = s1 - rsht del, rsht = (s1 . del) rsqinv (update_spring), else s2 = s1
+  double g_s1x = g_s2x, g_s1y = g_s2y, g_rsqinv = 0.0;
+  if constexpr (update_spring) {
+    const double g_rsht = -(g_s2x * dx + g_s2y * dy);
+    g_dx -= g_s2x * rsht;
+    g_dy -= g_s2y * rsht;
+    const double g_s_dot_del = g_rsht * rsqinv;
+    g_rsqinv += g_rsht * s_dot_del;
+    g_s1x += g_s_dot_del * dx;
+    g_s1y += g_s_dot_del * dy;
+    g_dx += g_s_dot_del * s1x;
+    g_dy += g_s_dot_del * s1y;
+  }
+  // s1 = s0 + vtr dt (update_spring), else s1 = s0
+  double g_dt = 0.0;
+  if constexpr (update_spring) {
+    g_vtrx += g_s1x * law.dt;
+    g_vtry += g_s1y * law.dt;
+    g_dt = g_s1x * vtrx + g_s1y * vtry;
+  }
+  // ccel = polyhertz bracket, bracket = kn overlap rinv - damp
+  g_polyhertz += g_ccel * bracket;
+  const double g_bracket = g_ccel * polyhertz;
+  const double g_kn = g_bracket * overlap * rinv;
+  double g_overlap = g_bracket * law.kn * rinv;
+  g_rinv += g_bracket * law.kn * overlap;
+  // damp = meff gamma_n vnnr rsqinv
+  const double g_damp = -g_bracket;
+  g_meff += g_damp * law.gamma_n * vnnr * rsqinv;
+  const double g_gamma_n = g_damp * meff * vnnr * rsqinv;
+  double g_vnnr = g_damp * meff * law.gamma_n * rsqinv;
+  g_rsqinv += g_damp * meff * law.gamma_n * vnnr;
+  // polyhertz = touching ? root : 0, root = sqrt(touching ? overlap reduced : 1)
+  const double g_root = touching ? g_polyhertz : 0.0;
+  const double g_root_arg = g_root * (0.5 / root);
+  g_overlap += touching ? g_root_arg * reduced : 0.0;
+  const double g_reduced = touching ? g_root_arg * overlap : 0.0;
+  // vtr = vt + wr (dy, -dx)
+  const double g_vtx = g_vtrx, g_vty = g_vtry;
+  g_dy += g_vtrx * wr;
+  g_dx -= g_vtry * wr;
+  const double g_wr = g_vtrx * dy - g_vtry * dx;
+  // wr = (ri wi + rj wj) rinv
+  const double g_spin_sum = g_wr * rinv;
+  g_rinv += g_wr * spin_sum;
+  double g_ri = g_spin_sum * wi, g_rj = g_spin_sum * wj;
+  const double g_wi = g_spin_sum * ri, g_wj = g_spin_sum * rj;
+  // vt = vr - del vnnr rsqinv
+  double g_vrx = g_vtx, g_vry = g_vty;
+  const double g_projection = -(g_vtx * dx + g_vty * dy);
+  g_dx -= g_vtx * vnnr * rsqinv;
+  g_dy -= g_vty * vnnr * rsqinv;
+  g_vnnr += g_projection * rsqinv;
+  g_rsqinv += g_projection * vnnr;
+  // vnnr = vr . del
+  g_vrx += g_vnnr * dx;
+  g_vry += g_vnnr * dy;
+  g_dx += g_vnnr * vrx;
+  g_dy += g_vnnr * vry;
+  // overlap = touching ? radsum - r : 0 (radsum = ri + rj; the contact test has no gradient)
+  g_overlap = touching ? g_overlap : 0.0;
+  g_ri += g_overlap;
+  g_rj += g_overlap;
+  g_r -= g_overlap;
+  // rsqinv = rinv^2, rinv = 1 / r, r = sqrt(rsq)
+  g_rinv += 2.0 * rinv * g_rsqinv;
+  g_r -= g_rinv * (rinv * rinv);
+  // rsq = touching ? dx^2 + dy^2 : 1
+  const double g_rsq = touching ? g_r * (0.5 / r) : 0.0;
+  g_dx += 2.0 * dx * g_rsq;
+  g_dy += 2.0 * dy * g_rsq;
+  // minimum image: del = d - L round(d / L), round has derivative 0
+  const double g_lx = -(g_dx * image_x);
+  const double g_ly = periodic_y ? -(g_dy * image_y) : 0.0;
+
+  return PairGrad{g_dx, g_dy, g_vrx, g_vry, g_wi, g_wj,
+                  g_ri, g_rj, g_meff, g_reduced, g_s1x, g_s1y,
+                  g_kn, g_kt, g_gamma_n, g_gamma_t, g_mu, g_dt, g_lx, g_ly, t};
+}
+
+// The adjoint over all slots into per-slot cotangents (no stores into particles, so it
+// vectorizes, as law_loop), the per-slot inputs' cotangents written directly, the scalars'
+// summed. `g_particle` is [3, N]: the cotangents of force x, y and of r_m t (torque / r_m
+// times r_m) per particle, 0 on rows >= n_mobile (the forward's scatter drops those).
+template <bool periodic_y, bool update_spring>
+__attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
+    const Law& law, const double* __restrict x, const double* __restrict v,
+    const double* __restrict w, const int32_t* __restrict pi, const int32_t* __restrict pj,
+    const double* __restrict rad_i, const double* __restrict rad_j,
+    const double* __restrict meff, const double* __restrict red,
+    const double* __restrict spring_in, const double* __restrict g_particle,
+    const double* __restrict g_spring_out, double* __restrict g_spring_in,
+    double* __restrict g_rad_i, double* __restrict g_rad_j, double* __restrict g_meff,
+    double* __restrict g_red, double* __restrict pair_g, double* __restrict g_scalars,
+    int64_t n, int64_t k_total) {
+  const int32_t last = static_cast<int32_t>(n - 1);
+  const double* __restrict gpx = g_particle;
+  const double* __restrict gpy = g_particle + n;
+  const double* __restrict gpt = g_particle + 2 * n;
+  // pair_g: [7, K] the cotangents of dx, dy, vrx, vry, wi, wj and the forward t, scattered
+  // into the particles by the caller
+  double* __restrict o_dx = pair_g;
+  double* __restrict o_dy = pair_g + k_total;
+  double* __restrict o_vrx = pair_g + 2 * k_total;
+  double* __restrict o_vry = pair_g + 3 * k_total;
+  double* __restrict o_wi = pair_g + 4 * k_total;
+  double* __restrict o_wj = pair_g + 5 * k_total;
+  double* __restrict o_t = pair_g + 6 * k_total;
+  double s_kn = 0.0, s_kt = 0.0, s_gn = 0.0, s_gt = 0.0, s_mu = 0.0, s_dt = 0.0, s_lx = 0.0,
+         s_ly = 0.0;
+  // (the sums reorder freely: a vectorized reduction, rounding-level differences only)
+#pragma omp simd reduction(+ : s_kn, s_kt, s_gn, s_gt, s_mu, s_dt, s_lx, s_ly)
+  for (int64_t k = 0; k < k_total; ++k) {
+    const bool cand = (pi[k] <= last) & (pj[k] <= last);
+    const int32_t i = pi[k] < 0 ? 0 : (pi[k] > last ? last : pi[k]);
+    const int32_t j = pj[k] < 0 ? 0 : (pj[k] > last ? last : pj[k]);
+    // transpose of the scatter: +F on i, -F on j; t on both, times each one's radius
+    const double gfx = gpx[i] - gpx[j];
+    const double gfy = gpy[i] - gpy[j];
+    const double gt = gpt[i] + gpt[j];
+    const PairGrad g = pair_law_vjp<periodic_y, update_spring>(
+        law, x[2 * i] - x[2 * j], x[2 * i + 1] - x[2 * j + 1], v[2 * i] - v[2 * j],
+        v[2 * i + 1] - v[2 * j + 1], w[i], w[j], rad_i[k], rad_j[k], meff[k], red[k], cand,
+        spring_in[k], spring_in[k_total + k], gfx, gfy, gt, g_spring_out[k],
+        g_spring_out[k_total + k]);
+    o_dx[k] = g.dx;
+    o_dy[k] = g.dy;
+    o_vrx[k] = g.vrx;
+    o_vry[k] = g.vry;
+    o_wi[k] = g.wi;
+    o_wj[k] = g.wj;
+    o_t[k] = g.t;
+    g_spring_in[k] = g.sx;
+    g_spring_in[k_total + k] = g.sy;
+    g_rad_i[k] = g.ri;
+    g_rad_j[k] = g.rj;
+    g_meff[k] = g.meff;
+    g_red[k] = g.red;
+    s_kn += g.kn;
+    s_kt += g.kt;
+    s_gn += g.gamma_n;
+    s_gt += g.gamma_t;
+    s_mu += g.mu;
+    s_dt += g.dt;
+    s_lx += g.lx;
+    s_ly += g.ly;
+  }
+  g_scalars[0] = s_kn;
+  g_scalars[1] = s_kt;
+  g_scalars[2] = s_gn;
+  g_scalars[3] = s_gt;
+  g_scalars[4] = s_mu;
+  g_scalars[5] = s_dt;
+  g_scalars[6] = s_lx;
+  g_scalars[7] = s_ly;
+}
+
+// The vjp of one member (layouts as grain_forces_one; the g_ arrays are the cotangents of the
+// array of the same name: g_f [n_mobile, 2], g_tq [n_mobile], g_sp [2, K] in; g_x, g_v [N, 2],
+// g_w [N], g_spring [2, K], g_rad_i, g_rad_j, g_meff, g_red [K], g_r [n_mobile], g_s [8] out).
+void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v,
+                          const double* __restrict w, const double* __restrict spring_in,
+                          const int32_t* __restrict pi, const int32_t* __restrict pj,
+                          const double* __restrict rad_i, const double* __restrict rad_j,
+                          const double* __restrict meff, const double* __restrict red,
+                          const double* __restrict r, const double* __restrict s,
+                          const double* __restrict g_f, const double* __restrict g_tq,
+                          const double* __restrict g_sp, double* __restrict g_x,
+                          double* __restrict g_v, double* __restrict g_w,
+                          double* __restrict g_spring, double* __restrict g_rad_i,
+                          double* __restrict g_rad_j, double* __restrict g_meff,
+                          double* __restrict g_red, double* __restrict g_r,
+                          double* __restrict g_s, int64_t n, int64_t k_total,
+                          int64_t n_mobile, bool periodic_y, bool update_spring) {
+  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
+
+  // 1. per-particle output cotangents as gathers will read them: [3, N], zero beyond
+  //    n_mobile (the forward drops those rows). torque_m = r_m sum t: g(sum t)_m = r_m g_tq_m.
+  static thread_local std::vector<double> scratch;
+  scratch.resize(9 * static_cast<size_t>(n) + 7 * static_cast<size_t>(k_total));
+  double* __restrict g_particle = scratch.data();
+  double* __restrict pair_g = g_particle + 3 * n;
+  double* __restrict acc = pair_g + 7 * k_total;  // [N, 6], step 3
+  for (int64_t m = 0; m < n; ++m) {
+    const bool mobile = m < n_mobile;
+    g_particle[m] = mobile ? g_f[2 * m] : 0.0;
+    g_particle[n + m] = mobile ? g_f[2 * m + 1] : 0.0;
+    g_particle[2 * n + m] = mobile ? g_tq[m] * r[m] : 0.0;
+  }
+
+  // 2. the per-pair adjoint into per-slot cotangents
+  auto loop = periodic_y
+                  ? (update_spring ? law_vjp_loop<true, true> : law_vjp_loop<true, false>)
+                  : (update_spring ? law_vjp_loop<false, true> : law_vjp_loop<false, false>);
+  loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp, g_spring,
+       g_rad_i, g_rad_j, g_meff, g_red, pair_g, g_s, n, k_total);
+
+  // 3. transpose of the gathers (jnp.take(mode="clip")): del = x_i - x_j, vr = v_i - v_j
+  //    scatter +/- into both particles, walls included (their positions move the forces on
+  //    grains); spins enter per side; and the forward torque per radius summed per particle
+  //    for g_r (torque = r_m sum t; only mobile rows are read back). Accumulated in one
+  //    [N, 6] row per particle, copied out after: one cache line per side of a pair instead
+  //    of four arrays (1.1x faster for the whole kernel).
+  const double* __restrict p_dx = pair_g;
+  const double* __restrict p_dy = pair_g + k_total;
+  const double* __restrict p_vrx = pair_g + 2 * k_total;
+  const double* __restrict p_vry = pair_g + 3 * k_total;
+  const double* __restrict p_wi = pair_g + 4 * k_total;
+  const double* __restrict p_wj = pair_g + 5 * k_total;
+  const double* __restrict p_t = pair_g + 6 * k_total;
+  for (int64_t m = 0; m < 6 * n; ++m) acc[m] = 0.0;
+  const int64_t last = n - 1;
+  for (int64_t k = 0; k < k_total; ++k) {
+    const int64_t si = pi[k], sj = pj[k];
+    // (empty slots clip both sides to N - 1 and add zeros there)
+    double* a = acc + 6 * (si < 0 ? 0 : (si > last ? last : si));
+    double* b = acc + 6 * (sj < 0 ? 0 : (sj > last ? last : sj));
+    a[0] += p_dx[k];
+    a[1] += p_dy[k];
+    a[2] += p_vrx[k];
+    a[3] += p_vry[k];
+    a[4] += p_wi[k];
+    a[5] += p_t[k];
+    b[0] -= p_dx[k];
+    b[1] -= p_dy[k];
+    b[2] -= p_vrx[k];
+    b[3] -= p_vry[k];
+    b[4] += p_wj[k];
+    b[5] += p_t[k];
+  }
+  for (int64_t m = 0; m < n; ++m) {
+    g_x[2 * m] = acc[6 * m];
+    g_x[2 * m + 1] = acc[6 * m + 1];
+    g_v[2 * m] = acc[6 * m + 2];
+    g_v[2 * m + 1] = acc[6 * m + 3];
+    g_w[m] = acc[6 * m + 4];
+  }
+  for (int64_t m = 0; m < n_mobile; ++m) g_r[m] = g_tq[m] * acc[6 * m + 5];
+}
+
+ffi::Error GrainForcesVjpImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
+                              ffi::Buffer<ffi::F64> velocity,   // [N, 2]
+                              ffi::Buffer<ffi::F64> spin,       // [N]
+                              ffi::Buffer<ffi::F64> spring,     // [2, K]
+                              ffi::Buffer<ffi::S32> pair_i,     // [K]
+                              ffi::Buffer<ffi::S32> pair_j,     // [K]
+                              ffi::Buffer<ffi::F64> radius_i,   // [K]
+                              ffi::Buffer<ffi::F64> radius_j,   // [K]
+                              ffi::Buffer<ffi::F64> m_eff,      // [K]
+                              ffi::Buffer<ffi::F64> reduced,    // [K]
+                              ffi::Buffer<ffi::F64> radius,     // [n_mobile]
+                              ffi::Buffer<ffi::F64> scalars,    // [8] kn kt gn gt mu dt lx ly
+                              ffi::Buffer<ffi::F64> g_force,    // [n_mobile, 2]
+                              ffi::Buffer<ffi::F64> g_torque,   // [n_mobile]
+                              ffi::Buffer<ffi::F64> g_spring_out,  // [2, K]
+                              ffi::ResultBuffer<ffi::F64> g_position,  // [N, 2]
+                              ffi::ResultBuffer<ffi::F64> g_velocity,  // [N, 2]
+                              ffi::ResultBuffer<ffi::F64> g_spin,      // [N]
+                              ffi::ResultBuffer<ffi::F64> g_spring,    // [2, K]
+                              ffi::ResultBuffer<ffi::F64> g_radius_i,  // [K]
+                              ffi::ResultBuffer<ffi::F64> g_radius_j,  // [K]
+                              ffi::ResultBuffer<ffi::F64> g_m_eff,     // [K]
+                              ffi::ResultBuffer<ffi::F64> g_reduced,   // [K]
+                              ffi::ResultBuffer<ffi::F64> g_radius,    // [n_mobile]
+                              ffi::ResultBuffer<ffi::F64> g_scalars,   // [8]
+                              int64_t periodic_y, int64_t update_spring) {
+  // one member, or a batch under jax.vmap ("broadcast_all", as GrainForcesImpl)
+  const int64_t n = spin.dimensions().back();
+  const int64_t k_total = pair_i.dimensions().back();
+  const int64_t n_mobile = radius.dimensions().back();
+  if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
+  const int64_t batch = spin.element_count() / n;
+  for (int64_t b = 0; b < batch; ++b) {
+    const int64_t bn = b * n, bk = b * k_total, bm = b * n_mobile;
+    grain_forces_vjp_one(
+        position.typed_data() + 2 * bn, velocity.typed_data() + 2 * bn, spin.typed_data() + bn,
+        spring.typed_data() + 2 * bk, pair_i.typed_data() + bk, pair_j.typed_data() + bk,
+        radius_i.typed_data() + bk, radius_j.typed_data() + bk, m_eff.typed_data() + bk,
+        reduced.typed_data() + bk, radius.typed_data() + bm, scalars.typed_data() + b * 8,
+        g_force.typed_data() + 2 * bm, g_torque.typed_data() + bm,
+        g_spring_out.typed_data() + 2 * bk, g_position->typed_data() + 2 * bn,
+        g_velocity->typed_data() + 2 * bn, g_spin->typed_data() + bn,
+        g_spring->typed_data() + 2 * bk, g_radius_i->typed_data() + bk,
+        g_radius_j->typed_data() + bk, g_m_eff->typed_data() + bk,
+        g_reduced->typed_data() + bk, g_radius->typed_data() + bm,
+        g_scalars->typed_data() + b * 8, n, k_total, n_mobile, periodic_y != 0,
+        update_spring != 0);
+  }
+  return ffi::Error::Success();
+}
+
+// ---------------------------------------------------------------------------------------
 // The grain half list at a rebuild (what neighbors.rebuild builds with jax-md on other
 // platforms): every pair (i, j), j < i, within its own cutoff r_i + r_j + skin, wall-wall and
 // same-dumbbell pairs excluded, in order of i, from a cell list with cells at least
@@ -354,6 +816,37 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Ret<ffi::Buffer<ffi::F64>>()
         .Ret<ffi::Buffer<ffi::F64>>()
         .Ret<ffi::Buffer<ffi::F64>>()
+        .Attr<int64_t>("periodic_y")
+        .Attr<int64_t>("update_spring"));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(
+    JaxgranGrainForcesVjp, GrainForcesVjpImpl,
+    ffi::Ffi::Bind()
+        .Arg<ffi::Buffer<ffi::F64>>()  // position
+        .Arg<ffi::Buffer<ffi::F64>>()  // velocity
+        .Arg<ffi::Buffer<ffi::F64>>()  // spin
+        .Arg<ffi::Buffer<ffi::F64>>()  // spring
+        .Arg<ffi::Buffer<ffi::S32>>()  // pair_i
+        .Arg<ffi::Buffer<ffi::S32>>()  // pair_j
+        .Arg<ffi::Buffer<ffi::F64>>()  // radius_i
+        .Arg<ffi::Buffer<ffi::F64>>()  // radius_j
+        .Arg<ffi::Buffer<ffi::F64>>()  // m_eff
+        .Arg<ffi::Buffer<ffi::F64>>()  // reduced
+        .Arg<ffi::Buffer<ffi::F64>>()  // radius
+        .Arg<ffi::Buffer<ffi::F64>>()  // scalars
+        .Arg<ffi::Buffer<ffi::F64>>()  // g_force
+        .Arg<ffi::Buffer<ffi::F64>>()  // g_torque
+        .Arg<ffi::Buffer<ffi::F64>>()  // g_spring_out
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_position
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_velocity
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_spin
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_spring
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_radius_i
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_radius_j
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_m_eff
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_reduced
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_radius
+        .Ret<ffi::Buffer<ffi::F64>>()  // g_scalars
         .Attr<int64_t>("periodic_y")
         .Attr<int64_t>("update_spring"));
 
