@@ -53,8 +53,11 @@ def test_fit_recovers_the_parameters_of_a_lammps_run(tmp_path):
     target = tmp_path / "target.txt"
     target.write_text("\n".join(kept) + "\n")
     start = dict(mu=0.3, kn=3.0e9, gamma_n=5.0e6)  # -40%, +50%, -37.5%
+    # in one stage: this series is four separate collisions, and from this start the fit of
+    # all of it at once converges (the notebook shows the staged fit a dense packing needs)
     result = fit(config_for(data, **start), target,
-                 ["contact.mu", "contact.kn", "contact.gamma_n"], tmp_path / "fit", quiet=True)
+                 ["contact.mu", "contact.kn", "contact.gamma_n"], tmp_path / "fit", stages=1,
+                 quiet=True)
     assert result["misfit_start"] > 1e-2  # the start is visibly off
     for name, true in TRUE.items():
         entry = result["parameters"][f"contact.{name}"]

@@ -11,8 +11,8 @@ nbclient = pytest.importorskip("nbclient")
 ROOT = Path(__file__).parent.parent
 #: the notebooks, and the studies' notebooks (which only read their committed results)
 NOTEBOOKS = sorted(ROOT.glob("notebooks/*.ipynb")) + sorted(ROOT.glob("studies/*/*.ipynb"))
-#: a line each notebook prints only when it got to its end with results
-FINISHED = {"gradients_and_calibration.ipynb": "recovered k_n",
+#: lines each notebook prints only when it got to its end with results
+FINISHED = {"gradients_and_calibration.ipynb": ("recovered k_n", "contact.mu: start 0.35, fitted"),
             "drag_study.ipynb": "mean contacts of type a / b",
             "box_ladder.ipynb": "box ladder table done"}
 
@@ -26,5 +26,7 @@ def test_notebook_runs(path, monkeypatch):
     client.execute()  # raises CellExecutionError with the cell's traceback on any failure
     outputs = "".join(o.get("text", "") for cell in notebook.cells if cell.cell_type == "code"
                       for o in cell.get("outputs", []))
-    assert FINISHED[path.name] in outputs
+    finished = FINISHED[path.name]
+    for line in (finished,) if isinstance(finished, str) else finished:
+        assert line in outputs
     assert os.environ["JAXGRAN_FAST"] == "1"

@@ -189,12 +189,15 @@ class _Overflow(ValueError):
 
 def _spans(observed, stages: int) -> list[int]:
     """The fitted spans of the stages: the last is the whole series, each earlier one half
-    the next (rounded up to the spacing), none shorter than 10 samples."""
+    the next (rounded up to the spacing), none with fewer than 10 samples of nonzero force
+    (a span before the first contact has nothing to fit)."""
     every, last = observed.spacing, int(observed.step[-1])
+    touching = observed.step[np.any(observed.force != 0, axis=1)]
+    shortest = int(touching[min(9, len(touching) - 1)])
     spans = [last]
     for _ in range(stages - 1):
         span = math.ceil(spans[0] / 2 / every) * every
-        if span < max(10 * every, int(observed.step[0])) or span >= spans[0]:
+        if span < shortest or span >= spans[0]:
             break
         spans.insert(0, span)
     return spans
