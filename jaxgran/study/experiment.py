@@ -18,6 +18,7 @@ checkpoint):
 - `config.toml`: the resolved config;
 - `summary.json`: `drag_mean`, `drag_err` (block averaging), `contacts_mean`, `velocity`,
   `travel`, `steps`, `n_grains`, `wall_time_s`, `particle_steps_per_s`, `code_version`,
+  `machine` (the CPU, the cores XLA's pool used, platform, jax, native kernels, Python),
   `seed`, ...;
 - `timeseries.csv`: `step, t, x_intruder, drag, n_contacts, intruder_fx, intruder_fy,
   intruder_stress, max_overlap, wall_top, wall_bottom` (one row per sample, instantaneous
@@ -47,6 +48,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -303,9 +305,34 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
         particle_steps_per_s=n_grains * done / wall_time_s if wall_time_s > 0 else 0.0,
         seed=config["system"]["seed"],
         code_version=_version(),
+        machine=machine(),
         **walls,
         **extra,
     )
+
+
+def machine() -> dict:
+    """What ran: the CPU's model, the cores this process could use (XLA's thread pool),
+    JAX's platform and version, whether the native CPU kernels ran, Python's version; so a
+    `wall_time_s` can be compared with another machine's."""
+    import platform
+
+    import jax
+
+    from ..core import native
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh
+                       if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return dict(cpu=cpu, cpu_threads=len(os.sched_getaffinity(0)) if hasattr(
+                    os, "sched_getaffinity") else os.cpu_count(),
+                platform=jax.default_backend(), jax=jax.__version__,
+                native_kernels=bool(native.available()) and jax.default_backend() == "cpu",
+                python=platform.python_version())
 
 
 def _version() -> str:
