@@ -40,8 +40,8 @@ import numpy as np
 from ..core import neighbors as nl
 from ..core.contact import ContactParams
 from ..core.integrate import evaluate_forces, run_chunk
-from .simulation import (SimulationError, after_outrun, default_skin, may_outrun,
-                         outrun_message)
+from .chunks import ChunkPolicy, Next, outrun_message
+from .simulation import SimulationError, default_skin
 from ..core.state import State, System, replace
 
 __all__ = ["MemberResult", "batch_devices", "simulate_batch", "stack", "unstack"]
@@ -227,11 +227,10 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
                          f"got {n_steps.tolist()}")
     devices = batch_devices(devices)
     skin = default_skin(_first(systems)) if skin is None else float(skin)
-    limit_sq = (0.5 * skin) ** 2
-    max_skin = 8.0 * skin
     if chunk_samples is None:
         chunk_samples = max(1, 200 // sample_every)
     capacity = chunk_samples
+    policy = ChunkPolicy.widening(chunk_samples, skin)
 
     results = [MemberResult(None, {}, 0) for _ in range(size)]
     pieces: list[list[dict]] = [[] for _ in range(size)]
@@ -254,30 +253,26 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
         s_lists, s_states = _prepare(s_states, s_systems, skin)
         if setup:
             s_states = _batch_setup(s_states, s_systems, s_lists, s_params, dt)
-    moved_before, growth = 0.0, 0.0
     t0 = time.perf_counter()
     while active:
-        n = int(min(chunk_samples, min(total[k] - done[k] for k in active)))
+        n = int(min(policy.chunk_samples, min(total[k] - done[k] for k in active)))
         saved = s_states
         new_states, samples, moved_sq = _batch_chunk(s_states, s_systems, s_lists, s_params, dt,
                                                      n, capacity, sample_every, observe)
         moved_sq = np.asarray(moved_sq)
         moved = math.sqrt(float(moved_sq[: len(active)].max()))
-        if moved * moved > limit_sq:
+        # the square of the largest member's displacement, as this loop has always tested
+        # it (`simulate` tests the squared value it gets; they may differ in the last bit)
+        if policy.outran(moved * moved):
             # some member may have missed a contact: redo the chunk for all, on fresh lists
-            s_lists, s_states = _prepare(saved, s_systems, skin, s_lists)
-            if moved_before == 0.0:
-                next_try = after_outrun(chunk_samples, skin, max_skin)
-                if next_try is None:
-                    raise SimulationError(outrun_message(skin, sample_every, moved))
-                chunk_samples, wider_skin = next_try
-                if wider_skin > skin:
-                    # widen the skin, as `simulate` does (s_states holds saved's springs,
-                    # moved into the slots of s_lists)
-                    skin = wider_skin
-                    limit_sq = (0.5 * skin) ** 2
-                    s_lists, s_states = _prepare(s_states, s_systems, skin, s_lists, True)
-            moved_before = 0.0
+            s_lists, s_states = _prepare(saved, s_systems, policy.skin, s_lists)
+            next_try = policy.redo()
+            if next_try is Next.GIVE_UP:
+                raise SimulationError(outrun_message(policy.skin, sample_every, moved))
+            if next_try is Next.WIDER:
+                # widen the skin, as `simulate` does (s_states holds saved's springs,
+                # moved into the slots of s_lists)
+                s_lists, s_states = _prepare(s_states, s_systems, policy.skin, s_lists, True)
             continue
         finite = np.asarray(_all_finite(new_states.particles.position))
         s_states = new_states
@@ -297,8 +292,8 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
                 retire[k] = message
             elif done[k] == total[k]:
                 retire[k] = ""
-        growth = max(growth, moved - moved_before)
-        moved_before = moved
+        # decided now, done after retiring (the retired members' displacement counts)
+        rebuild = policy.accept(moved)
         if progress is not None:
             progress(done * sample_every, n_steps)
         if retire:
@@ -317,9 +312,8 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
             s_states, s_systems, s_params, s_lists = (
                 _place(_take(t, index), devices)
                 for t in (s_states, s_systems, s_params, s_lists))
-        if may_outrun(moved, growth, skin):
-            s_lists, s_states = _prepare(s_states, s_systems, skin, s_lists)
-            moved_before = 0.0
+        if rebuild:
+            s_lists, s_states = _prepare(s_states, s_systems, policy.skin, s_lists)
     for k in range(size):
         got = pieces[k]
         results[k].samples = ({name: np.concatenate([p[name] for p in got]) for name in got[0]}

@@ -5,7 +5,8 @@ A chunk is accepted only if (1) its lists were built without overflow and (2) no
 more than `skin / 2` from the lists' reference positions during it, so that no contact can have
 been missed. Otherwise it is redone from its saved start: with larger lists after an overflow,
 or with fresh lists (and, if needed, fewer steps) when the skin was exceeded. Nothing is ever
-clipped or dropped silently.
+clipped or dropped silently. What to redo, shorten, widen or rebuild is decided by
+`chunks.ChunkPolicy`, shared with `batch.simulate_batch` and the compression of packings.
 """
 
 from __future__ import annotations
@@ -23,6 +24,10 @@ from ..core import neighbors as nl
 from ..core.contact import ContactParams
 from ..core.integrate import evaluate_forces, run_chunk
 from ..core.state import State, System, replace
+# `after_outrun`, `may_outrun` and `outrun_message` live in `chunks` with the rest of the
+# chunk loop's policy; they stay importable from here
+from .chunks import (ChunkPolicy, Next, after_outrun, may_outrun,  # noqa: F401
+                     outrun_message)
 
 
 class SimulationError(RuntimeError):
@@ -76,31 +81,6 @@ def default_skin(system: System) -> float:
     skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile]),
                                     initial=np.inf))
     return skin if math.isfinite(skin) else 0.002
-
-
-def after_outrun(chunk_samples: int, skin: float, max_skin: float):
-    """What to do when a chunk on fresh lists let a particle move more than `skin / 2`:
-    halve the chunk, or at one sample widen the skin 1.5x (up to `max_skin`).
-
-    **Returns:** `(chunk_samples, skin)`, or None when neither is left (sample more often).
-    """
-    if chunk_samples > 1:
-        return max(1, chunk_samples // 2), skin
-    if skin < max_skin:
-        return chunk_samples, min(1.5 * skin, max_skin)
-    return None
-
-
-def outrun_message(skin: float, sample_every: int, moved: float, where: str = "") -> str:
-    return (f"particles move more than skin/2 = {0.5 * skin:g} m within sample_every = "
-            f"{sample_every} steps{where} (largest displacement {moved:.3g} m): sample more "
-            "often")
-
-
-def may_outrun(moved: float, growth: float, skin: float) -> bool:
-    """Whether the next chunk may carry a particle past `skin / 2` from the lists: the
-    displacement so far plus 1.5x the largest growth seen over one chunk."""
-    return moved + 1.5 * growth > 0.5 * skin
 
 
 def prepare(state: State, system: System, skin: float, lists=None):
@@ -173,11 +153,10 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of sample_every "
                          f"({sample_every})")
     skin = default_skin(system) if skin is None else float(skin)
-    limit_sq = (0.5 * skin) ** 2
-    max_skin = 8.0 * skin
     if chunk_samples is None:
         chunk_samples = max(1, 200 // sample_every)
     capacity = chunk_samples  # one compiled chunk serves every shorter chunk too
+    policy = ChunkPolicy.widening(chunk_samples, skin, rebuild_every_chunk)
     info = RunInfo()
     t0 = time.perf_counter()
 
@@ -192,37 +171,26 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
     total_samples = n_steps // sample_every
     pieces = []
     done = 0
-    moved_before = 0.0  # displacement since the build at the start of the current chunk
-    growth = 0.0  # largest displacement growth seen over one chunk
     while done < total_samples:
-        n = min(chunk_samples, total_samples - done)
+        n = min(policy.chunk_samples, total_samples - done)
         saved_state, saved_lists = state, lists
         new_state, samples, moved_sq = _chunk(state, system, lists, params, dt, n,
                                               capacity, sample_every, observe)
         moved = math.sqrt(float(moved_sq))
-        if moved_sq > limit_sq:
+        if policy.outran(moved_sq):
             # the lists may have missed a contact: redo the chunk on fresh lists
             info.redone_chunks += 1
-            lists, state, realloc = prepare(saved_state, system, skin, saved_lists)
+            lists, state, realloc = prepare(saved_state, system, policy.skin, saved_lists)
             info.reallocations += realloc
             info.rebuilds += 1
-            if moved_before == 0.0:
-                next_try = after_outrun(chunk_samples, skin, max_skin)
-                if next_try is None:
-                    raise SimulationError(
-                        outrun_message(skin, sample_every, moved, f" at step {int(state.step)}"),
-                        _concat(pieces), state)
-                chunk_samples, wider_skin = next_try
-                if wider_skin > skin:
-                    # widen the skin: new lists, springs carried
-                    skin = wider_skin
-                    limit_sq = (0.5 * skin) ** 2
-                    wider = nl.allocate(saved_state, system, skin)
-                    state = replace(saved_state, springs=nl.carry_springs(
-                        saved_lists, wider, saved_state.springs))
-                    lists, state, realloc = prepare(state, system, skin, wider)
-                    info.reallocations += 1 + realloc
-            moved_before = 0.0
+            next_try = policy.redo()
+            if next_try is Next.GIVE_UP:
+                raise SimulationError(
+                    outrun_message(policy.skin, sample_every, moved,
+                                   f" at step {int(state.step)}"), _concat(pieces), state)
+            if next_try is Next.WIDER:
+                lists, state, realloc = _widen(saved_state, saved_lists, system, policy.skin)
+                info.reallocations += realloc
             continue
         if not bool(jnp.all(jnp.isfinite(new_state.particles.position))):
             bad = np.flatnonzero(~np.isfinite(np.asarray(new_state.particles.position)).all(1))
@@ -233,20 +201,31 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
         state = new_state
         pieces.append({k: np.asarray(v)[:n] for k, v in samples.items()})
         done += n
-        growth = max(growth, moved - moved_before)
-        moved_before = moved
+        rebuild = policy.accept(moved, more=done < total_samples)
         if progress is not None:
             progress(done * sample_every, n_steps, pieces)
-        if done < total_samples and (rebuild_every_chunk or may_outrun(moved, growth, skin)):
-            lists, state, realloc = prepare(state, system, skin, lists)
+        if rebuild:
+            lists, state, realloc = prepare(state, system, policy.skin, lists)
             info.reallocations += realloc
             info.rebuilds += 1
-            moved_before = 0.0
     info.steps = n_steps
-    info.skin = skin
+    info.skin = policy.skin
     jax.block_until_ready(state)
     info.wall_time_s = time.perf_counter() - t0
     return state, lists, _concat(pieces), info
+
+
+def _widen(saved_state, saved_lists, system, skin):
+    """Lists newly allocated for a wider `skin` at the chunk's saved start, the springs
+    carried from the lists they were valid in.
+
+    **Returns:** `(lists, state, reallocations)`, the allocation counted.
+    """
+    wider = nl.allocate(saved_state, system, skin)
+    state = replace(saved_state, springs=nl.carry_springs(saved_lists, wider,
+                                                          saved_state.springs))
+    lists, state, realloc = prepare(state, system, skin, wider)
+    return lists, state, 1 + realloc
 
 
 def _concat(pieces):

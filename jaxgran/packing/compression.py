@@ -52,6 +52,7 @@ from ..core.neighbors import ContactLists
 from ..core.observables import largest_overlap
 from ..core.integrate import step
 from ..core.neighbors import max_displacement_sq
+from ..engine.chunks import ChunkPolicy, Next
 from ..engine.simulation import default_skin, evaluate, prepare, simulate
 from ..core.state import State, System, kinetic_energy, replace
 from ..io.systems import WALL_DIAMETER, from_atoms, to_atoms
@@ -238,7 +239,10 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     grain_area = float(np.sum(np.pi * np.asarray(system.radius[: system.n_mobile]) ** 2))
     intruder_area = float(np.pi * system.intruder_radius**2)
     state = evaluate(state, system, lists, params, dt, False)  # forces before the first step
-    chunk = protocol.stage_steps
+    # the chunk loop's policy with two differences, as this protocol has always run: the
+    # skin never widens (a chunk that outruns it halves, down to one step, then gives up),
+    # and the lists are rebuilt after every chunk (the scaling moves every grain)
+    policy = ChunkPolicy(protocol.stage_steps, skin, max_skin=skin, rebuild_every_chunk=True)
     per_step = math.exp(-protocol.strain_rate * dt)
     while half_gap > target * (1 + 1e-12):
         if steps >= protocol.max_steps:
@@ -261,14 +265,16 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
                     "frictionless (packing.mu = 0) or ask for a lower phi" if protocol.mu > 0
                     else ": the target phi is beyond jamming for this mixture"),
                 atoms=packing_atoms(state, system, layout, atoms, half_gap + 0.5 * w))
+        chunk = policy.chunk_samples  # steps, here
         # pause the compression while the packing is too agitated or overlapped
         factor = max(per_step, (target / half_gap) ** (1.0 / chunk)) if ready else 1.0
         saved_state, saved_lists = state, lists
         new_state, moved_sq = _compress_chunk(state, system, lists, params, dt, factor, chunk)
-        if float(moved_sq) > (0.5 * skin) ** 2:
-            if chunk == 1:
+        if policy.outran(float(moved_sq)):
+            # every chunk starts on fresh lists here, so `redo` never says `Next.REDO`; the
+            # decision comes before the fresh lists (an error needs none)
+            if policy.redo() is Next.GIVE_UP:
                 give_up("grains move more than half the skin within one step")
-            chunk = max(1, chunk // 2)
             lists, state, _ = prepare(saved_state, system, skin, saved_lists)
             rebuilds += 1
             continue
@@ -276,8 +282,9 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         half_gap *= factor**chunk
         steps += chunk
         stage += 1
-        lists, state, _ = prepare(state, system, skin, lists)
-        rebuilds += 1
+        if policy.accept(math.sqrt(float(moved_sq))):  # always (`rebuild_every_chunk`)
+            lists, state, _ = prepare(state, system, skin, lists)
+            rebuilds += 1
         if on_chunk is not None:
             on_chunk(state, system, lists, params, dict(
                 steps=steps, phi=grain_area / (system.lx * 2 * half_gap - intruder_area),
