@@ -53,3 +53,21 @@ def test_default_folder_and_the_users_own_setting(tmp_path):
     out = run({"JAX_COMPILATION_CACHE_DIR": str(own), "JAXGRAN_COMPILATION_CACHE": ""},
               'import jax, jaxgran; print(jax.config.jax_compilation_cache_dir)')
     assert out.strip() == str(own)
+
+
+SIZE = 'import jax, jaxgran; print(jax.config.jax_compilation_cache_max_size)'
+
+
+def test_the_cache_folder_is_size_limited(tmp_path):
+    base = {"JAXGRAN_CACHE_DIR": str(tmp_path), "JAXGRAN_COMPILATION_CACHE": ""}
+    assert int(run(base, SIZE).strip()) == 2 * 1024**3  # the default, with filelock installed
+    out = run(dict(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="5"), SIZE)
+    assert int(out.strip()) == 5 * 1024**2
+    assert int(run(dict(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="-1"), SIZE).strip()) == -1
+    # a value that is not a number: one warning line, and the default limit
+    env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION")}
+    env.update(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="lots")
+    out = subprocess.run([sys.executable, "-c", SIZE], env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0 and int(out.stdout.strip()) == 2 * 1024**3
+    assert "JAXGRAN_COMPILATION_CACHE_MAX_MB='lots' is not a whole number" in out.stderr

@@ -20,9 +20,8 @@ ALLOWED = {
     "study": {"process", "core", "engine", "analysis", "io", "packing", "report"},
     "cli": {"process", "core", "engine", "analysis", "io", "packing", "report", "study"},
 }
-#: edges that break the rule today, each to be removed (not added to): the figures of a run
-#: or scan folder read its config and scan table through the study layer
-KNOWN = {("report/figures.py", "study")}
+#: edges that break the rule today, each to be removed (not added to)
+KNOWN: set = set()
 
 
 def layer_of(path: Path) -> str:

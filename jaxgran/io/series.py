@@ -38,7 +38,7 @@ class ForceSeries:
     path: str
     components: tuple  # "x", "y": which force components the columns are
 
-    def first(self, steps: int) -> "ForceSeries":
+    def first(self, steps: int) -> ForceSeries:
         """The samples up to step `steps`."""
         keep = self.step <= steps
         return dataclasses.replace(self, step=self.step[keep], force=self.force[keep])

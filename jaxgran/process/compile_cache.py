@@ -15,9 +15,10 @@ shorter). An executable loaded from the cache is the one that was compiled, so r
 bit-identical with and without it (tested). JAX keys entries by the program, the jax and
 jaxlib versions and the machine, so a cache shared between versions or machines is safe.
 
-Two things to know: the folder is not size-limited (JAX limits it only with the `filelock`
-package installed; a few MB per configuration run, delete the folder at any time), and an
-entry cut short by a process killed while writing it is never rewritten: JAX then warns
+The folder is size-limited to `MAX_SIZE_BYTES` (2 GiB; `JAXGRAN_COMPILATION_CACHE_MAX_MB`
+sets another limit, `-1` none): JAX then evicts the least recently used entries, under a file
+lock (the `filelock` package, a dependency; without it the folder is not limited). A few MB
+go in per configuration run. One thing to know: an entry cut short by a process killed while writing it is never rewritten: JAX then warns
 ("Error reading persistent compilation cache entry") and compiles that program anew each
 time, which costs time, never results. Deleting the folder clears both. Once jaxgran is
 imported the cache holds the process's other JAX programs too.
@@ -31,7 +32,29 @@ from pathlib import Path
 import jax
 
 ENVIRONMENT_VARIABLE = "JAXGRAN_COMPILATION_CACHE"
+SIZE_VARIABLE = "JAXGRAN_COMPILATION_CACHE_MAX_MB"
+#: the cache folder's default size limit (least recently used entries are evicted beyond it)
+MAX_SIZE_BYTES = 2 * 1024**3
 _OFF = ("off", "0", "none", "false", "no")
+
+
+def max_size_bytes() -> int:
+    """The size limit the environment asks for, in bytes (-1: none); a value that is not a
+    whole number of MB is warned about, in one line, and the default used (this runs at
+    import, where an exception would be a traceback)."""
+    value = os.environ.get(SIZE_VARIABLE, "").strip()
+    if not value:
+        return MAX_SIZE_BYTES
+    try:
+        mb = int(value)
+    except ValueError:
+        import warnings
+
+        warnings.warn(f"{SIZE_VARIABLE}={value!r} is not a whole number of MB (or -1 for no "
+                      f"limit); the compilation cache keeps its default limit, "
+                      f"{MAX_SIZE_BYTES // 1024**2} MB", stacklevel=2)
+        return MAX_SIZE_BYTES
+    return -1 if mb < 0 else mb * 1024**2
 
 
 def cache_folder() -> Path | None:
@@ -65,4 +88,15 @@ def from_environment() -> Path | None:
     jax.config.update("jax_compilation_cache_dir", str(folder))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    limit = max_size_bytes()
+    if limit != -1 and _have_filelock():
+        jax.config.update("jax_compilation_cache_max_size", limit)
     return folder
+
+
+def _have_filelock() -> bool:
+    try:
+        import filelock  # noqa: F401  (JAX's cache eviction locks the folder with it)
+    except ImportError:
+        return False
+    return True

@@ -231,14 +231,19 @@ def _force_chains(folder: Path, config: dict) -> Path:
     return _save(fig, folder / "force_chains.png")
 
 
-def run_figures(folder: str | Path) -> list[Path]:
+def run_figures(folder: str | Path, config: dict | None = None) -> list[Path]:
     """Every figure a run folder's files allow (see the module docstring).
 
+    **Arguments:** the run `folder`; its resolved `config` (the study layer passes it, with
+    the defaults of keys an older `config.toml` lacks; default: the folder's `config.toml` as
+    it is).
+
     **Returns:** the files written."""
-    from ..study import config as cfg
+    import tomllib
 
     folder = Path(folder)
-    config = cfg.load(folder / "config.toml")
+    if config is None:
+        config = tomllib.loads((folder / "config.toml").read_text())
     written = []
     if (folder / "analysis.json").exists():
         reduced = json.loads((folder / "analysis.json").read_text())
@@ -306,8 +311,8 @@ def _member_reduced(folder: Path, rows) -> list[tuple[dict, dict]]:
 
 def scan_figures(folder: str | Path) -> list[Path]:
     """The scan figures of a scan folder (see the module docstring). **Returns:** the files."""
-    from ..study.scans import read_scan, scan_summary
-    from ..study.scans import series_by_key as _series
+    from ..io.scan_folder import read_scan, scan_summary
+    from ..io.scan_folder import series_by_key as _series
 
     folder = Path(folder)
     rows = read_scan(folder)

@@ -373,7 +373,7 @@ def plot(out_dir: str | Path) -> list[Path]:
     written = []
     plot_drag(folder, read_timeseries(folder / "timeseries.csv"), config)
     written.append(folder / "drag.png")
-    written += figures.run_figures(folder)
+    written += figures.run_figures(folder, config)
     if (folder / "trajectory.dump").exists():
         from ..report.packing_picture import save_packing_figure
         from ..io.trajectory import frame_atoms, read_frames
@@ -585,7 +585,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     plot_drag(folder, samples, config)
     from ..report.figures import run_figures
 
-    run_figures(folder)
+    run_figures(folder, config)
     return summary
 
 

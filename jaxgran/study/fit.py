@@ -114,7 +114,7 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
         # more than the start's lists allow, start again with more room (and recompile)
         lists, at = gradient_lists(state, system, skin, room)
 
-        def model_for(series, plan):
+        def model_for(series, plan, at=at, lists=lists):
             return _Model(series, plan, at, system, lists, params, base, names,
                           config["run"]["dt"], skin)
 

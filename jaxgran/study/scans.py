@@ -33,6 +33,7 @@ import jax
 import numpy as np
 
 from ..io import atomic, run_folder
+from ..io.scan_folder import read_scan, scan_summary, series_by_key  # noqa: F401 (public here too)
 from .. import analysis
 from . import config as cfg
 from . import experiment
@@ -259,15 +260,6 @@ def _linear_fit(design, y, error, names) -> dict:
 # the scan's own files
 
 
-def series_by_key(rows: list[dict], axes: list[str]) -> dict[tuple, list[dict]]:
-    """Rows grouped by the varied keys other than the velocity."""
-    others = [a for a in axes if a != "intruder.velocity"]
-    series: dict = {}
-    for row in rows:
-        series.setdefault(tuple((a, row[a]) for a in others), []).append(row)
-    return series
-
-
 def write_scan(folder: Path, rows: list[dict], axes: list[str]) -> None:
     """`scan.csv`, `scan.json` (fits per series) and `drag_vs_velocity.png`."""
     columns = list(axes) + list(SCAN_COLUMNS)
@@ -326,23 +318,6 @@ def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]
         ax.legend(fontsize=7)
     fig.tight_layout()
     atomic.save_figure(fig, folder / "drag_vs_velocity.png", dpi=120)
-
-
-def read_scan(folder: str | Path) -> list[dict]:
-    """The rows of a scan folder's `scan.csv` (numbers as floats)."""
-    with open(Path(folder) / "scan.csv") as fh:
-        rows = list(csv.DictReader(fh))
-    for row in rows:
-        for k, v in row.items():
-            try:
-                row[k] = float(v)
-            except (TypeError, ValueError):
-                pass
-    return rows
-
-
-def scan_summary(folder: str | Path) -> dict:
-    return json.loads((Path(folder) / "scan.json").read_text())
 
 
 # --------------------------------------------------------------------------------------------
