@@ -70,3 +70,19 @@ def test_one_short_window_over_the_whole_run_is_the_run_gradient(lattice_config,
     with pytest.raises(cfg.ConfigError, match="do not fit"):
         sensitivity.sensitivity(config, ["contact.mu"], tmp_path, windows=3, window_steps=200,
                                 quiet=True)
+
+
+def test_without_the_whole_run_gradient_the_estimate_and_the_run_mean_remain(lattice_config,
+                                                                           tmp_path):
+    config = cfg.load(overrides=lattice_config + ["run.transient=0"])
+    full = sensitivity.sensitivity(config, ["contact.mu", "intruder.velocity"], tmp_path / "a",
+                                   windows=2, window_steps=200, quiet=True)
+    short = sensitivity.sensitivity(config, ["contact.mu", "intruder.velocity"],
+                                    tmp_path / "b", windows=2, window_steps=200, quiet=True,
+                                    whole_run=False)
+    # the forward run's mean drag is the differentiated program's, to round-off
+    assert short["drag_mean"] == pytest.approx(full["drag_mean"], rel=1e-10)
+    for key, entry in short["parameters"].items():
+        assert "gradient" not in entry
+        assert entry["estimate"] == full["parameters"][key]["estimate"]  # the same windows
+    assert "warning" not in short
