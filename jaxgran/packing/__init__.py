@@ -3,11 +3,12 @@
 
 This is the first step of the paper's protocol: phi = 0.43 directly; denser packings start from
 it in a taller channel and are compressed (`compression.py`). `make_packing` runs the whole
-protocol for a config: store lookup, generation, homogeneity check (`homogeneity.py`), retries
-with the next seed, storing. Insertion is vectorized: a batch
-of candidates is drawn at once, tested against the grains already placed through a cell grid,
-and against each other (a candidate is refused when it overlaps an earlier candidate of its
-batch, whether or not that one was kept); refused grains are redrawn in the next batch.
+protocol for a `PackingSpec` (`spec.py`; a resolved config is converted): store lookup,
+generation, homogeneity check (`homogeneity.py`), retries with the next seed, storing.
+Insertion is vectorized: a batch of candidates is drawn at once, tested against the grains
+already placed through a cell grid, and against each other (a candidate is refused when it
+overlaps an earlier candidate of its batch, whether or not that one was kept); refused grains
+are redrawn in the next batch.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import numpy as np
 
 from ..io.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
 from ..io.systems import WALL_DIAMETER
+from .spec import PackingSpec, as_spec
 
 #: random sequential insertion of disks jams near 0.547; refuse targets it cannot reach
 MAX_INSERTION_PHI = 0.5
@@ -298,36 +300,34 @@ def insertion_height(lx: float, h: float, phi: float, insert_phi: float,
     return 0.5 * ((grain_area / insert_phi + intruder) / lx + WALL_DIAMETER)
 
 
-def protocol_of(config: dict):
-    """The compression protocol of a resolved config's `[packing]` table."""
-    from .compression import Protocol
-
-    p = config["packing"]
-    return Protocol(strain_rate=p["strain_rate"], mu=p["mu"], viscous=p["viscous"],
-                    ke_per_grain=p["ke_per_grain"], overlap_limit=p["overlap_limit"],
-                    stage_ke_per_grain=p["stage_ke_per_grain"], stage_steps=p["stage_steps"],
-                    max_steps=p["max_steps"], dt=p["dt"])
+def protocol_of(spec: PackingSpec | dict):
+    """The compression protocol of a spec, or of a resolved config's `[packing]` table."""
+    return as_spec(spec).protocol
 
 
-def generate(config: dict, seed: int, progress=None):
-    """One packing of a resolved config with a given seed, without the homogeneity check.
+def generate(spec: PackingSpec | dict, seed: int, progress=None):
+    """One packing of a spec (or resolved config) with a given seed, without the homogeneity
+    check.
 
     Area fractions up to `packing.insert_phi` are made by random insertion directly; denser
     ones by insertion in a taller channel, then compression and relaxation
     (`compression.compress`).
+
+    **Arguments:** `spec`: a `PackingSpec` or a resolved config dict; `seed`: the insertion's
+    random seed (it replaces `spec.seed`: retries use the next ones); `progress`: None or a
+    callable taking a message.
 
     **Returns:** `(atoms, report)`.
     """
     from .compression import compress
     from ..core.contact import ContactParams
 
-    s, g, c = config["system"], config["grains"], config["contact"]
-    lx, h, phi = s["lx"], s["h"], s["phi"]
-    diameter = config["intruder"]["diameter"]
-    insert_phi = config["packing"]["insert_phi"]
-    common = dict(dumbbell_fraction=s["dumbbell_fraction"], intruder_diameter=diameter,
-                  seed=seed, disk_diameter=g["disk_diameter"], lobe_diameter=g["lobe_diameter"],
-                  polydispersity=s["polydispersity"])
+    spec = as_spec(spec)
+    lx, h, phi = spec.lx, spec.h, spec.phi
+    diameter, insert_phi = spec.intruder_diameter, spec.insert_phi
+    common = dict(dumbbell_fraction=spec.dumbbell_fraction, intruder_diameter=diameter,
+                  seed=seed, disk_diameter=spec.disk_diameter, lobe_diameter=spec.lobe_diameter,
+                  polydispersity=spec.polydispersity)
     t0 = time.perf_counter()
     if phi <= insert_phi:
         atoms = random_insertion(lx, h, phi, **common)
@@ -336,9 +336,9 @@ def generate(config: dict, seed: int, progress=None):
     h0 = insertion_height(lx, h, phi, insert_phi, diameter)
     loose = random_insertion(lx, h0, insert_phi, **common)
     insertion_time = time.perf_counter() - t0
-    contact = ContactParams(kn=c["kn"], kt=c["kt"], gamma_n=c["gamma_n"], gamma_t=c["gamma_t"])
-    atoms, report = compress(loose, h, protocol_of(config), contact,
-                             areal_density=g["areal_density"], inertia=g["inertia"],
+    contact = ContactParams(kn=spec.kn, kt=spec.kt, gamma_n=spec.gamma_n, gamma_t=spec.gamma_t)
+    atoms, report = compress(loose, h, spec.protocol, contact,
+                             areal_density=spec.areal_density, inertia=spec.inertia,
                              progress=progress)
     report.update(method="insertion + compression", insertion_h=h0,
                   insertion_time_s=insertion_time,
@@ -346,10 +346,13 @@ def generate(config: dict, seed: int, progress=None):
     return atoms, report
 
 
-def make_packing(config: dict, progress=None, use_store: bool = True):
-    """The packing a resolved config asks for: from the store if it was made before, else
-    generated, checked for homogeneity (regenerated with the next seed up to
+def make_packing(spec: PackingSpec | dict, progress=None, use_store: bool = True):
+    """The packing a spec (or resolved config) asks for: from the store if it was made before,
+    else generated, checked for homogeneity (regenerated with the next seed up to
     `packing.retries` times) and stored.
+
+    **Arguments:** `spec`: a `PackingSpec` (`PackingSpec.from_config`) or a resolved config
+    dict; `progress`: None or a callable taking a message; `use_store`: look up and store.
 
     **Returns:** `(atoms, record)`: the record holds the seed used, the protocol's report and
     the homogeneity check. **Raises:** `PackingError` when no seed gives a homogeneous packing
@@ -359,21 +362,22 @@ def make_packing(config: dict, progress=None, use_store: bool = True):
     from . import store
     from .compression import PackingError
 
+    spec = as_spec(spec)
     if use_store:
-        found = store.lookup(config)
+        found = store.lookup(spec)
         if found is not None:
             atoms, record = found
             return atoms, dict(record, from_store=True)
-    s, p = config["system"], config["packing"]
     failures = []
-    for attempt in range(p["retries"] + 1):
-        seed = s["seed"] + attempt
-        atoms, report = generate(config, seed, progress)
-        check = homogeneity.check(atoms, s["h"], cell=p["homogeneity_cell"],
-                                  band=p["homogeneity_band"], wall_margin=p["homogeneity_margin"],
-                                  tolerance=p["homogeneity_tolerance"])
-        record = dict(seed=seed, requested_seed=s["seed"], report=report,
-                      phi=grain_area_fraction(atoms, s["h"]), overlaps=overlaps(atoms),
+    for attempt in range(spec.retries + 1):
+        seed = spec.seed + attempt
+        atoms, report = generate(spec, seed, progress)
+        check = homogeneity.check(atoms, spec.h, cell=spec.homogeneity_cell,
+                                  band=spec.homogeneity_band,
+                                  wall_margin=spec.homogeneity_margin,
+                                  tolerance=spec.homogeneity_tolerance)
+        record = dict(seed=seed, requested_seed=spec.seed, report=report,
+                      phi=grain_area_fraction(atoms, spec.h), overlaps=overlaps(atoms),
                       homogeneity=dict(ok=check.ok, within_tolerance=check.within_tolerance,
                                        message=check.message(), phi_region=check.phi_region,
                                        y=check.y, phi_y=check.phi_y, x=check.x,
@@ -381,14 +385,14 @@ def make_packing(config: dict, progress=None, use_store: bool = True):
                       code_version=_code_version())
         if check.ok:
             if use_store:
-                store.save(config, atoms, record)
+                store.save(spec, atoms, record)
             return atoms, dict(record, from_store=False)
         failures.append(f"seed {seed}: {check.message()}")
         if progress is not None:
             progress(f"packing with seed {seed} failed the homogeneity check: "
                      f"{check.message()}")
     raise PackingError("no homogeneous packing within packing.retries = "
-                       f"{p['retries']}: " + "; ".join(failures), atoms=atoms, report=record)
+                       f"{spec.retries}: " + "; ".join(failures), atoms=atoms, report=record)
 
 
 def _code_version() -> str:

@@ -5,7 +5,8 @@ A packing is decided by the `[system]` and `[grains]` tables, the intruder's dia
 contact law's stiffness and damping (the compression runs with them), the packing protocol's
 knobs in `[packing]` (not `file`, `store` or `retries`, which do not change
 the result) and the packing code's version (`PACKING_VERSION`, raised whenever the
-algorithm changes what it produces). The key is the SHA-256 of those values as canonical JSON.
+algorithm changes what it produces). The key is the SHA-256 of those values as canonical JSON;
+they are a `PackingSpec`'s (`spec.py`), laid out as the config tables they come from.
 Each entry is two files in the store folder, written atomically:
 
 - `<key>.data`: the packing as a LAMMPS data file (docs/model.md, LAMMPS atoms), readable by
@@ -23,35 +24,34 @@ from pathlib import Path
 
 from ..io import atomic
 from ..io.lammps_data import AtomData, read_data, write_data
+from .spec import PackingSpec, as_spec
 
 #: raise when the packing algorithms change what they produce for the same parameters
 PACKING_VERSION = 2
 
-#: `[packing]` keys that do not change the packing made
-_NOT_IN_KEY = ("file", "store", "retries")
+
+def packing_parameters(spec: PackingSpec | dict) -> dict:
+    """The values that decide a packing.
+
+    **Arguments:** `spec`: a `PackingSpec`, or a resolved config dict (converted).
+
+    **Returns:** the dict whose canonical JSON is hashed into the key (and kept in the record).
+    """
+    return dict(as_spec(spec).key_parameters(), packing_version=PACKING_VERSION)
 
 
-def packing_parameters(config: dict) -> dict:
-    """The values of a resolved config that decide its packing."""
-    return {
-        "system": dict(config["system"]),
-        "grains": dict(config["grains"]),
-        "intruder_diameter": config["intruder"]["diameter"],
-        # the compression and relaxation run with the contact law's stiffness and damping
-        "contact": {k: config["contact"][k] for k in ("kn", "kt", "gamma_n", "gamma_t")},
-        "packing": {k: v for k, v in config["packing"].items() if k not in _NOT_IN_KEY},
-        "packing_version": PACKING_VERSION,
-    }
+def packing_key(spec: PackingSpec | dict) -> str:
+    """The store key of a packing: 24 hex digits of the SHA-256 of `packing_parameters`.
 
-
-def packing_key(config: dict) -> str:
-    text = json.dumps(packing_parameters(config), sort_keys=True, separators=(",", ":"))
+    **Arguments:** `spec`: a `PackingSpec`, or a resolved config dict (converted).
+    """
+    text = json.dumps(packing_parameters(spec), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:24]
 
 
-def store_folder(config: dict) -> Path | None:
-    """The store folder of a config (None when the store is disabled)."""
-    folder = config["packing"]["store"] or os.environ.get("JAXGRAN_PACKING_STORE", "")
+def store_folder(spec: PackingSpec | dict) -> Path | None:
+    """The store folder of a spec or config (None when the store is disabled)."""
+    folder = as_spec(spec).store or os.environ.get("JAXGRAN_PACKING_STORE", "")
     if folder.lower() == "none":
         return None
     if not folder:
@@ -59,32 +59,34 @@ def store_folder(config: dict) -> Path | None:
     return Path(folder).expanduser()
 
 
-def lookup(config: dict) -> tuple[AtomData, dict] | None:
-    """The stored packing of a config and its record, or None."""
-    folder = store_folder(config)
+def lookup(spec: PackingSpec | dict) -> tuple[AtomData, dict] | None:
+    """The stored packing of a spec (or config) and its record, or None."""
+    spec = as_spec(spec)
+    folder = store_folder(spec)
     if folder is None:
         return None
-    key = packing_key(config)
+    key = packing_key(spec)
     data, record = folder / f"{key}.data", folder / f"{key}.json"
     if not (data.exists() and record.exists()):
         return None
     meta = json.loads(record.read_text())
-    if meta.get("parameters") != json.loads(json.dumps(packing_parameters(config))):
+    if meta.get("parameters") != json.loads(json.dumps(packing_parameters(spec))):
         return None  # a hash collision or a hand-edited record: do not trust it
     return read_data(data), meta
 
 
-def save(config: dict, atoms: AtomData, record: dict) -> Path | None:
+def save(spec: PackingSpec | dict, atoms: AtomData, record: dict) -> Path | None:
     """Store a packing with its record. **Returns:** the data file's path (None: disabled)."""
-    folder = store_folder(config)
+    spec = as_spec(spec)
+    folder = store_folder(spec)
     if folder is None:
         return None
     folder.mkdir(parents=True, exist_ok=True)
-    key = packing_key(config)
+    key = packing_key(spec)
     data = folder / f"{key}.data"
-    write_data(data, atoms, areal_density=config["grains"]["areal_density"],
+    write_data(data, atoms, areal_density=spec.areal_density,
                title=f"jaxgran packing {key}")
-    meta = dict(record, key=key, parameters=packing_parameters(config))
+    meta = dict(record, key=key, parameters=packing_parameters(spec))
     # unique temporary names (io.atomic): workers of a sweep may store one packing at once
     atomic.write_text(folder / f"{key}.json",
                       json.dumps(meta, indent=2, sort_keys=True, default=_plain))

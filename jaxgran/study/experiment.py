@@ -115,8 +115,9 @@ def initial_atoms(config: dict, progress=None):
 
         return read_packing(path, config), dict(source=str(path))
     from ..packing import make_packing
+    from ..packing.spec import PackingSpec
 
-    atoms, record = make_packing(config, progress=progress)
+    atoms, record = make_packing(PackingSpec.from_config(config), progress=progress)
     return atoms, dict(source="store" if record.get("from_store") else "generated",
                        seed=record.get("seed"), phi=record.get("phi"),
                        homogeneity=record.get("homogeneity", {}).get("message"))

@@ -39,6 +39,7 @@ from . import config as cfg
 from . import experiment
 from ..engine.batch import simulate_batch, stack
 from ..io.lammps_data import write_data
+from ..packing.spec import PackingSpec
 from ..packing.store import packing_key
 from ..io.systems import from_atoms
 
@@ -88,7 +89,7 @@ def _prepare(members, say) -> list[dict]:
     for varied, member in members:
         # one packing per packing config (the store does this too; this also covers
         # packing.store = "none")
-        key = (member["packing"]["file"], packing_key(member))
+        key = (member["packing"]["file"], packing_key(PackingSpec.from_config(member)))
         if key not in atoms_of:
             atoms_of[key] = experiment.initial_atoms(member, say)
         atoms, source = atoms_of[key]
@@ -410,7 +411,7 @@ def _run_singles(work: list[tuple[dict, Path, str]], jobs: int, say) -> None:
     side by side (separate processes when `jobs` > 1, each on a core of its own)."""
     queues: dict = {}
     for member, member_folder, state in work:
-        key = (member["packing"]["file"], packing_key(member))
+        key = (member["packing"]["file"], packing_key(PackingSpec.from_config(member)))
         queues.setdefault(key, []).append((member, member_folder, state))
     if jobs <= 1:
         for queue in queues.values():

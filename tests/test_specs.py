@@ -1,0 +1,94 @@
+"""The typed boundary below the study layer (issue 17): `PackingSpec` holds what the packing
+layer takes, built from a resolved config; the store keys it gives are the keys the config
+dict gave before (stored packings must still be found)."""
+
+import hashlib
+import json
+
+import numpy as np
+import pytest
+
+from jaxgran.packing import make_packing, store
+from jaxgran.packing.compression import Protocol
+from jaxgran.packing.spec import PackingSpec, as_spec
+from jaxgran.study import config as cfg
+
+#: computed at 9c03db7, before the spec, with `store.packing_key(config)`
+KEYS_BEFORE = {
+    (): "997adf7c6954d155d30a5325",
+    ("system.dumbbell_fraction=1",): "72611e0398e9133512022f9b",
+}
+#: the members of a scan without packing.file, at 9c03db7
+SCAN = ["system.phi=[0.43, 0.8]", "system.seed=[0, 3]", "packing.store=none"]
+SCAN_KEYS_BEFORE = ["92d1b3b841b4447cc6c1210d", "64c56266c4fde110a85b14e3",
+                    "7e10f418f872c8fcbfdc141d", "e5f3529a5e500829eaf34741"]
+
+#: where each field comes from in the config
+TABLE = dict(phi="system", dumbbell_fraction="system", lx="system", h="system",
+             polydispersity="system", seed="system", disk_diameter="grains",
+             lobe_diameter="grains", areal_density="grains", inertia="grains",
+             kn="contact", kt="contact", gamma_n="contact", gamma_t="contact",
+             insert_phi="packing", homogeneity_cell="packing", homogeneity_band="packing",
+             homogeneity_margin="packing", homogeneity_tolerance="packing", retries="packing",
+             store="packing")
+
+
+def _old_key(config: dict) -> str:
+    """The store key as 9c03db7 computed it from the dict (its `packing_parameters`)."""
+    parameters = {
+        "system": dict(config["system"]),
+        "grains": dict(config["grains"]),
+        "intruder_diameter": config["intruder"]["diameter"],
+        "contact": {k: config["contact"][k] for k in ("kn", "kt", "gamma_n", "gamma_t")},
+        "packing": {k: v for k, v in config["packing"].items()
+                    if k not in ("file", "store", "retries")},
+        "packing_version": store.PACKING_VERSION,
+    }
+    text = json.dumps(parameters, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def test_the_default_spec_has_the_schema_defaults():
+    spec = PackingSpec.from_config(cfg.defaults())
+    for field, table in TABLE.items():
+        assert getattr(spec, field) == cfg.SCHEMA[table][field].default, field
+    assert spec.intruder_diameter == cfg.SCHEMA["intruder"]["diameter"].default
+    # the protocol's defaults are Protocol's own (the schema takes them from it)
+    assert spec.protocol == Protocol()
+    assert as_spec(spec) is spec and as_spec(cfg.defaults()) == spec
+
+
+def test_the_spec_covers_every_key_that_decides_a_packing():
+    # a key added to [system], [grains] or [packing] must reach the spec (and the store key)
+    tables = PackingSpec.from_config(cfg.defaults()).key_parameters()
+    assert set(tables["system"]) == set(cfg.SCHEMA["system"])
+    assert set(tables["grains"]) == set(cfg.SCHEMA["grains"])
+    assert set(tables["packing"]) == set(cfg.SCHEMA["packing"]) - {"file", "store", "retries"}
+
+
+@pytest.mark.parametrize("overrides", list(KEYS_BEFORE), ids=["default", "dumbbells"])
+def test_store_keys_are_the_keys_of_before(overrides):
+    config = cfg.load(overrides=list(overrides))
+    spec = PackingSpec.from_config(config)
+    assert store.packing_key(spec) == store.packing_key(config) == KEYS_BEFORE[overrides]
+    assert _old_key(config) == KEYS_BEFORE[overrides]
+
+
+def test_scan_member_keys_are_the_keys_of_before():
+    members = [m for _, m in cfg.members(cfg.load(overrides=SCAN))]
+    assert [store.packing_key(PackingSpec.from_config(m)) for m in members] == SCAN_KEYS_BEFORE
+    assert [_old_key(m) for m in members] == SCAN_KEYS_BEFORE
+
+
+def test_a_spec_and_its_config_make_the_same_packing():
+    # phi <= packing.insert_phi: random insertion only, a second or so
+    config = cfg.load(overrides=["system.phi=0.45", "system.lx=0.2", "system.h=0.08",
+                                 "intruder.diameter=0.03", "packing.store=none"])
+    spec = PackingSpec.from_config(config)
+    from_dict, record_dict = make_packing(config)
+    from_spec, record_spec = make_packing(spec)
+    assert record_spec["seed"] == record_dict["seed"]
+    assert record_spec["phi"] == record_dict["phi"] == pytest.approx(0.45, rel=1e-3)
+    np.testing.assert_array_equal(from_spec.types, from_dict.types)
+    np.testing.assert_array_equal(from_spec.position, from_dict.position)
+    np.testing.assert_array_equal(from_spec.diameter, from_dict.diameter)
