@@ -404,6 +404,12 @@ def _dispatch(args) -> int:
 
         parse_wrt(args.wrt)
         check_config(config)
+    if args.command in ("run", "sens", "fit", "pack"):
+        # one process, one system: its size decides the thread count (before JAX's backend)
+        from .process.threads import choose_for
+        from .study.inputs import atom_count
+
+        choose_for(atom_count(config))
     if args.command == "fit":
         _check_fit_arguments(config, args)
         return fit(config, args)

@@ -33,7 +33,11 @@ def test_bad_value_names_the_variable_and_the_range(value):
 
 
 def test_too_late_once_the_backend_exists():
-    # this test process has made its backend already (jaxgran imports jax-md)
+    import jax.numpy as jnp
+
+    # make sure this test process has made its backend (importing jaxgran no longer does:
+    # jax-md is imported lazily), or the limit would apply, to the whole test process
+    jnp.ones(2).block_until_ready()
     allowed = len(os.sched_getaffinity(0))
     if allowed == 1:
         pytest.skip("one core: every valid limit is already in force")
@@ -58,3 +62,24 @@ def test_runs_started_side_by_side_get_different_cores(tmp_path):
     first.wait()
     assert second.returncode == 0, second.stderr[-2000:]
     assert first_cores != second.stdout.strip(), (first_cores, second.stdout)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+@pytest.mark.parametrize("atoms, env, cores, says", [
+    (500, {}, 1, "one core: 500 atoms"),
+    (50_000, {}, None, "every allowed core: 50000 atoms"),
+    (500, {"JAXGRAN_CPU_THREADS": "2"}, 2, "JAXGRAN_CPU_THREADS=2"),
+])
+def test_the_thread_count_follows_the_system_size_unless_the_user_chose(tmp_path, atoms, env,
+                                                                        cores, says):
+    environment = {k: v for k, v in os.environ.items()
+                   if k not in ("JAXGRAN_CPU_THREADS", "JAXGRAN_CPU_LIST")}
+    environment.update(env, JAXGRAN_CACHE_DIR=str(tmp_path))
+    code = ("import os, jaxgran; from jaxgran.process import threads; "
+            f"print(threads.choose_for({atoms})); print(len(os.sched_getaffinity(0)))")
+    proc = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    choice, count = proc.stdout.strip().splitlines()[-2:]
+    assert says in choice
+    assert int(count) == (cores or len(os.sched_getaffinity(0)))

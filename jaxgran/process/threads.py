@@ -61,6 +61,34 @@ def limit_cpu_threads(n: int, source: str = "cpu_threads") -> None:
 #: open lock files of the cores this process claimed (held until it exits)
 _CLAIMED: list = []
 
+#: below this many atoms a step runs faster on one core than on two on the 2-core CPUs this
+#: project measured (benchmarks/RESULTS.md, "CPU cores": N = 1 949 took 146 us a step on one
+#: core and 197 us on two, N = 8 132 about the same, and whole runs at 29 600 atoms did
+#: 9.6e6 particle-steps/s on one core and 1.36e7 on two): XLA's thread pool costs more in
+#: hand-offs than it gains on a small system
+SINGLE_CORE_BELOW = 10_000
+#: how this process's thread count was chosen (a run's summary.json records it)
+CHOICE = "every allowed core (default)"
+
+
+def choose_for(n_atoms: int) -> str:
+    """The fast thread count for a run of `n_atoms`, when nothing else chose one: one core
+    (the first one no other jaxgran process claimed) below `SINGLE_CORE_BELOW` atoms, else
+    every allowed core. Nothing changes where `JAXGRAN_CPU_THREADS` or `JAXGRAN_CPU_LIST` was
+    given, or where JAX's CPU backend exists already (its pool is sized).
+
+    **Returns:** how the count was chosen (also `CHOICE`)."""
+    global CHOICE
+    if os.environ.get(ENVIRONMENT_VARIABLE, "").strip() or \
+            os.environ.get("JAXGRAN_CPU_LIST", "").strip() or _backend_started():
+        return CHOICE
+    if n_atoms < SINGLE_CORE_BELOW and len(os.sched_getaffinity(0)) > 1:
+        limit_cpu_threads(1, "the automatic thread count")
+        CHOICE = f"one core: {n_atoms} atoms, fewer than {SINGLE_CORE_BELOW} (automatic)"
+    else:
+        CHOICE = f"every allowed core: {n_atoms} atoms (automatic)"
+    return CHOICE
+
 
 def _core_lock_folder():
     from pathlib import Path
@@ -139,11 +167,15 @@ def _cpu_list() -> None:
 
 def from_environment() -> None:
     """Apply `JAXGRAN_PARENT_PID`, `JAXGRAN_CPU_LIST` and `JAXGRAN_CPU_THREADS` if set."""
+    global CHOICE
     _die_with_parent()
     _cpu_list()
+    if os.environ.get("JAXGRAN_CPU_LIST", "").strip():
+        CHOICE = f"JAXGRAN_CPU_LIST={os.environ['JAXGRAN_CPU_LIST'].strip()}"
     value = os.environ.get(ENVIRONMENT_VARIABLE, "").strip()
     if not value:
         return
+    CHOICE = f"{ENVIRONMENT_VARIABLE}={value}"
     try:
         n = int(value)
     except ValueError:

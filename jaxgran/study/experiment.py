@@ -321,6 +321,7 @@ def machine() -> dict:
     import jax
 
     from ..core import native
+    from ..process import threads
 
     cpu = platform.processor() or platform.machine()
     try:
@@ -333,7 +334,7 @@ def machine() -> dict:
                     os, "sched_getaffinity") else os.cpu_count(),
                 platform=jax.default_backend(), jax=jax.__version__,
                 native_kernels=bool(native.available()) and jax.default_backend() == "cpu",
-                python=platform.python_version())
+                threads_chosen=threads.CHOICE, python=platform.python_version())
 
 
 def _version() -> str:

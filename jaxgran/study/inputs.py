@@ -198,3 +198,33 @@ def check_plot_folder(folder) -> None:
         if not (folder / name).is_dir():
             raise InputError(f"{folder / 'scan.csv'} lists member {name}, which is missing "
                              f"from {folder}")
+
+
+def atom_count(config: dict) -> int:
+    """How many atoms a run of `config` will have, before anything is read or made: the
+    `N atoms` line of `packing.file`'s header, else the grains that `system.phi` puts between
+    the walls (a dumbbell two atoms, each lobe of it half its area). For choosing the thread
+    count (`process.threads.choose_for`); 0 where a file's header does not say."""
+    import math
+    import re
+
+    path = config["packing"]["file"]
+    if path:
+        try:
+            with open(path) as fh:
+                for _, line in zip(range(40), fh, strict=False):
+                    found = re.match(r"\s*(\d+)\s+atoms\b", line)
+                    if found:
+                        return int(found.group(1))
+        except OSError:
+            return 0
+        return 0
+    s, g = config["system"], config["grains"]
+    disk = math.pi * g["disk_diameter"] ** 2 / 4
+    dumbbell = 2 * math.pi * g["lobe_diameter"] ** 2 / 4
+    fraction = s["dumbbell_fraction"]
+    fraction = max(fraction) if isinstance(fraction, list) else fraction
+    phi = max(s["phi"]) if isinstance(s["phi"], list) else s["phi"]
+    grains = phi * s["lx"] * 2 * s["h"] / ((1 - fraction) * disk + fraction * dumbbell)
+    return int(grains * (1 + fraction))
+
