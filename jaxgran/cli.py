@@ -179,7 +179,15 @@ def resume(args) -> int:
     if not folder.is_dir():
         raise InputError(f"{folder}: no such folder")
     if (folder / "config.toml").exists() and (folder / "checkpoint.npz").exists():
-        check_checkpoint(folder, load_config(folder / "config.toml"))
+        config = load_config(folder / "config.toml")
+        check_checkpoint(folder, config)
+        from .process.threads import choose_for
+        from .study.inputs import atom_count
+
+        if (folder / "packing.data").exists():  # the run's own copy of its packing
+            config = dict(config, packing=dict(config["packing"],
+                                               file=str(folder / "packing.data")))
+        choose_for(atom_count(config))
     try:
         summary = resume_experiment(args.dir, quiet=args.quiet)
     except RunError as err:
