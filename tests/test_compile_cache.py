@@ -57,17 +57,33 @@ def test_default_folder_and_the_users_own_setting(tmp_path):
 
 SIZE = 'import jax, jaxgran; print(jax.config.jax_compilation_cache_max_size)'
 
+# a short program whose compilation is written to the cache
+WRITE = ("import jax, jax.numpy as jnp, jaxgran; "
+         "print(jax.jit(lambda x: x * 3.0 + 1.0)(jnp.ones(7)).sum())")
 
-def test_the_cache_folder_is_size_limited(tmp_path):
+
+def test_a_size_limit_is_opt_in_and_keeps_the_old_entries_writable(tmp_path):
     base = {"JAXGRAN_CACHE_DIR": str(tmp_path), "JAXGRAN_COMPILATION_CACHE": ""}
-    assert int(run(base, SIZE).strip()) == 2 * 1024**3  # the default, with filelock installed
-    out = run(dict(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="5"), SIZE)
-    assert int(out.strip()) == 5 * 1024**2
-    assert int(run(dict(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="-1"), SIZE).strip()) == -1
-    # a value that is not a number: one warning line, and the default limit
+    assert int(run(base, SIZE).strip()) == -1  # no limit by default
+    run(base, WRITE)  # entries without access-time files, as a cache made before
+    folder = tmp_path / "xla"
+    old = sorted(p.name for p in folder.glob("*-cache"))
+    assert old and not list(folder.glob("*-atime"))
+    limited = dict(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="5")
+    assert int(run(limited, SIZE).strip()) == 5 * 1024**2
+    # every old entry got its access-time file, so JAX's eviction can read them all
+    assert sorted(p.name[: -len("-atime")] for p in folder.glob("*-atime")) == \
+        sorted(n[: -len("-cache")] for n in old)
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_COMPILATION")}
-    env.update(base, JAXGRAN_COMPILATION_CACHE_MAX_MB="lots")
+    env.update(limited)
+    out = subprocess.run([sys.executable, "-c", WRITE.replace("3.0", "5.0")], env=env,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0 and "Error writing persistent compilation cache" not in \
+        out.stderr, out.stderr[-2000:]
+    assert len(list(folder.glob("*-cache"))) > len(old)  # the new program was written
+    # a value that is not a number: one warning line, and no limit
+    env.update(JAXGRAN_COMPILATION_CACHE_MAX_MB="lots")
     out = subprocess.run([sys.executable, "-c", SIZE], env=env, capture_output=True,
                          text=True, timeout=600)
-    assert out.returncode == 0 and int(out.stdout.strip()) == 2 * 1024**3
+    assert out.returncode == 0 and int(out.stdout.strip()) == -1
     assert "JAXGRAN_COMPILATION_CACHE_MAX_MB='lots' is not a whole number" in out.stderr

@@ -15,10 +15,14 @@ shorter). An executable loaded from the cache is the one that was compiled, so r
 bit-identical with and without it (tested). JAX keys entries by the program, the jax and
 jaxlib versions and the machine, so a cache shared between versions or machines is safe.
 
-The folder is size-limited to `MAX_SIZE_BYTES` (2 GiB; `JAXGRAN_COMPILATION_CACHE_MAX_MB`
-sets another limit, `-1` none): JAX then evicts the least recently used entries, under a file
-lock (the `filelock` package, a dependency; without it the folder is not limited). A few MB
-go in per configuration run. One thing to know: an entry cut short by a process killed while writing it is never rewritten: JAX then warns
+The folder is not size-limited by default (a few MB go in per configuration run; delete it
+at any time). `JAXGRAN_COMPILATION_CACHE_MAX_MB=N` asks JAX to keep it under N MB, evicting
+the least recently used entries under a file lock (the `filelock` package, a dependency).
+Not the default, measured: JAX then scans the whole folder at every write (this project's
+cache held 25 000 small entries after a few days), and an entry written while no limit was
+set has no access-time file, on which JAX's eviction fails and every later write is lost
+with a warning; jaxgran gives such entries their access-time file when the limit is turned
+on. One thing to know: an entry cut short by a process killed while writing it is never rewritten: JAX then warns
 ("Error reading persistent compilation cache entry") and compiles that program anew each
 time, which costs time, never results. Deleting the folder clears both. Once jaxgran is
 imported the cache holds the process's other JAX programs too.
@@ -33,15 +37,15 @@ import jax
 
 ENVIRONMENT_VARIABLE = "JAXGRAN_COMPILATION_CACHE"
 SIZE_VARIABLE = "JAXGRAN_COMPILATION_CACHE_MAX_MB"
-#: the cache folder's default size limit (least recently used entries are evicted beyond it)
-MAX_SIZE_BYTES = 2 * 1024**3
+#: the cache folder's default size limit: none (see the module docstring)
+MAX_SIZE_BYTES = -1
 _OFF = ("off", "0", "none", "false", "no")
 
 
 def max_size_bytes() -> int:
-    """The size limit the environment asks for, in bytes (-1: none); a value that is not a
-    whole number of MB is warned about, in one line, and the default used (this runs at
-    import, where an exception would be a traceback)."""
+    """The size limit the environment asks for, in bytes (-1: none, the default); a value
+    that is not a whole number of MB is warned about, in one line, and no limit set (this runs
+    at import, where an exception would be a traceback)."""
     value = os.environ.get(SIZE_VARIABLE, "").strip()
     if not value:
         return MAX_SIZE_BYTES
@@ -51,8 +55,7 @@ def max_size_bytes() -> int:
         import warnings
 
         warnings.warn(f"{SIZE_VARIABLE}={value!r} is not a whole number of MB (or -1 for no "
-                      f"limit); the compilation cache keeps its default limit, "
-                      f"{MAX_SIZE_BYTES // 1024**2} MB", stacklevel=2)
+                      "limit); the compilation cache is left without a limit", stacklevel=2)
         return MAX_SIZE_BYTES
     return -1 if mb < 0 else mb * 1024**2
 
@@ -90,8 +93,22 @@ def from_environment() -> Path | None:
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     limit = max_size_bytes()
     if limit != -1 and _have_filelock():
+        _give_access_times(folder)
         jax.config.update("jax_compilation_cache_max_size", limit)
     return folder
+
+
+def _give_access_times(folder: Path) -> None:
+    """An access-time file (`KEY-atime`, JAX's LRU format: 8 bytes of ns, little-endian) for
+    every entry written while no limit was set, from its modification time: without one
+    JAX's eviction raises on that entry and no write succeeds."""
+    for entry in folder.glob("*-cache"):
+        atime = entry.with_name(entry.name[: -len("-cache")] + "-atime")
+        if not atime.exists():
+            try:
+                atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
+            except OSError:
+                return
 
 
 def _have_filelock() -> bool:
