@@ -22,9 +22,11 @@ Not the default, measured: JAX then scans the whole folder at every write (this 
 cache held 25 000 small entries after a few days), and an entry written while no limit was
 set has no access-time file, on which JAX's eviction fails and every later write is lost
 with a warning; jaxgran gives such entries their access-time file when the limit is turned
-on. One thing to know: an entry cut short by a process killed while writing it is never rewritten: JAX then warns
-("Error reading persistent compilation cache entry") and compiles that program anew each
-time, which costs time, never results. Deleting the folder clears both. Once jaxgran is
+on.
+
+One thing to know: an entry cut short by a process killed while writing it is never
+rewritten: JAX then warns ("Error reading persistent compilation cache entry") and compiles
+that program anew each time, which costs time, never results. Deleting the folder clears it. Once jaxgran is
 imported the cache holds the process's other JAX programs too.
 """
 

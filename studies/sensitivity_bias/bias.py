@@ -106,12 +106,12 @@ def summarize(out: Path) -> dict:
                 + np.var([f for (s, v), f in ensembles[name].items() if v == lo], ddof=1)
                 / max(len(pairs), 1)) / (2 * h) if len(pairs) > 1 else math.nan
             entry["differences"][f"{rel:g}"] = dict(
-                zip(("mean", "err", "seeds"), _mean_err(pairs)), h=h,
+                zip(("mean", "err", "seeds"), _mean_err(pairs), strict=True), h=h,
                 unpaired_err=unpaired_err)
         key = f"contact.{name}"
         values = [e["parameters"][key]["estimate"] for e in estimates.values()]
         inner = [e["parameters"][key]["estimate_err"] for e in estimates.values()]
-        entry["estimate"] = dict(zip(("mean", "err", "seeds"), _mean_err(values)),
+        entry["estimate"] = dict(zip(("mean", "err", "seeds"), _mean_err(values), strict=True),
                                  per_seed=values, per_seed_window_err=inner)
         result["parameters"][name] = entry
     folder = HERE / "results"
