@@ -58,11 +58,28 @@ def unstack(tree, size: int) -> list:
 
 
 def _take(tree, index):
-    index = jnp.asarray(index)
+    """The members `index` of a stacked tree, in that order.
+
+    Gathers only (no arithmetic), jitted: one dispatch for the whole tree instead of one per
+    leaf; leaf by leaf, taking the three input trees cost a 555-grain batch about 20 ms per
+    `simulate_batch` call on a 2-core CPU, 4-7% of a 5 000-step run (issue 19). Taking
+    every member in order returns the tree itself (the loop's trees are never written in
+    place, so sharing them is safe)."""
+    index = [int(k) for k in index]
+    size = jax.tree_util.tree_leaves(tree)[0].shape[0]
+    if index == list(range(size)):
+        return tree
+    return _gather(tree, jnp.asarray(index))
+
+
+@jax.jit
+def _gather(tree, index):
     return jax.tree_util.tree_map(lambda leaf: leaf[index], tree)
 
 
+@functools.partial(jax.jit, static_argnames=("size",))
 def _broadcast(tree, size: int):
+    # jitted for the same reason as `_take` (copies only)
     return jax.tree_util.tree_map(lambda leaf: jnp.broadcast_to(leaf, (size,) + leaf.shape),
                                   tree)
 
@@ -96,6 +113,18 @@ def _batch_fresh(template, states, systems, skin):
         return nl.rebuild(nb, state, system, skin)
 
     return jax.vmap(one)(template, states, systems)
+
+
+@functools.partial(jax.jit, static_argnames=("skin",))
+def _batch_rebuild(template, states, systems, skin, lists):
+    """`_batch_fresh` and, in the same dispatch, the springs carried from `lists` into the
+    new lists (`lists=None`: zero springs), as `simulation._rebuild` does for one run. The
+    carry is gathers and selects only, so fusing it changes no bit; the caller discards it
+    when a member overflowed."""
+    new = _batch_fresh(template, states, systems, skin)
+    springs = (jax.vmap(nl.empty_springs)(new) if lists is None
+               else jax.vmap(nl.carry_springs)(lists, new, states.springs))
+    return new, springs
 
 
 @jax.jit
@@ -159,7 +188,9 @@ def _prepare(states, systems, skin, lists=None, reallocate=False):
                                           cutoff=cutoff), size)
     else:
         template = lists
-    new = _batch_fresh(template, states, systems, skin)
+    # the common case (no overflow) in one dispatch; after an overflow the springs are
+    # carried below, from the lists they were valid in
+    new, springs = _batch_rebuild(template, states, systems, skin, lists)
     for attempt in range(8):
         overflow = np.asarray(new.overflow)
         if not overflow.any():
@@ -172,11 +203,13 @@ def _prepare(states, systems, skin, lists=None, reallocate=False):
                             pair_capacity=int(1.5 * new.pair_i.shape[1]) + 64,
                             cutoff=cutoff)
         new = _batch_fresh(_broadcast(grown, size), states, systems, skin)
+        springs = None
     else:
         raise SimulationError("neighbor capacity overflow that reallocation cannot fix "
                               f"(member {int(np.flatnonzero(np.asarray(new.overflow))[0])})")
-    springs = (jax.vmap(nl.empty_springs)(new) if lists is None
-               else _batch_carry(lists, new, states.springs))
+    if springs is None:
+        springs = (jax.vmap(nl.empty_springs)(new) if lists is None
+                   else _batch_carry(lists, new, states.springs))
     return new, replace(states, springs=springs)
 
 
@@ -185,6 +218,12 @@ def _first(tree):
 
 
 def _member(tree, k: int):
+    return _one(tree, jnp.asarray(k))
+
+
+@jax.jit
+def _one(tree, k):
+    # one dispatch for the tree (as `_take`); a copy, so bit-identical to eager indexing
     return jax.tree_util.tree_map(lambda leaf: leaf[k], tree)
 
 
