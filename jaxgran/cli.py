@@ -305,16 +305,16 @@ def main(argv=None) -> int:
     p = sub.add_parser(
         "fit", help="fit parameters to an observed series of the force on the intruder",
         description="Start from the config's packing and values and fit the keys of --fit "
-        "(those of `jaxgran sens`) so that the simulated force on the intruder matches the "
-        "observed series of --target (a CSV with timeseries.csv's columns, or a LAMMPS fix "
-        "ave/time file) sample by sample, by L-BFGS (optax) on gradients through windows "
+        "(those of `jaxgran sens` but intruder.velocity) so that the simulated force on "
+        "the intruder matches the observed series of --target (a CSV with "
+        "timeseries.csv's columns, or a LAMMPS fix ave/time file) sample by sample, by L-BFGS (optax) on gradients through windows "
         "of --window steps. Refuses a parameter the series cannot identify. Writes fit.json "
         "(values, uncertainties, misfit history) and fit.png.")
     _config_arguments(p)
     p.add_argument("--target", required=True, help="the observed series (CSV or LAMMPS)")
     p.add_argument("--fit", required=True,
                    help="comma-separated keys: contact.mu, contact.kn, contact.kt, "
-                   "contact.gamma_n, contact.gamma_t, intruder.velocity, intruder.diameter, "
+                   "contact.gamma_n, contact.gamma_t, intruder.diameter, "
                    "grains.areal_density")
     p.add_argument("--window", type=int, help="steps per differentiated window (default 1000)")
     p.add_argument("--columns", help="the target's force columns, x[,y] (default "
@@ -368,9 +368,9 @@ def _check_fit_arguments(config: dict, args) -> None:
     """Everything `jaxgran fit` can check before anything compiles (ConfigError/InputError)."""
     from .io.series import read_force_series
     from .study.experiment import check_config
-    from .study.sensitivity import parse_wrt
+    from .study.fit import parse_fit_keys
 
-    parse_wrt(args.fit, "--fit")
+    parse_fit_keys(args.fit)
     check_config(config)
     if args.iterations < 1:
         raise ConfigError(f"--iterations must be at least 1, got {args.iterations}")

@@ -131,11 +131,12 @@ LAMMPS_HEADER = "# Time-averaged data for fix f\n# TimeStep c_f[1] c_f[2]\n"
     ("t,Fx\n2e-5,1\n4e-5,2\n", {"columns": "Fx"}, "time step run.dt is needed"),
     ("t,Fx\n2.5e-5,1\n5e-5,2\n", {"columns": "Fx", "dt": 2e-6}, "not whole numbers"),
     ("step,intruder_fx\n10,1\n", {}, "fewer than two samples"),
+    (b"\xff\xfe step", {}, "not a text file"),
 ])
 def test_a_target_that_cannot_be_used_names_the_file_and_the_fault(tmp_path, text, kwargs,
                                                                     message):
     path = tmp_path / "target.txt"
-    path.write_text(text)
+    path.write_bytes(text) if isinstance(text, bytes) else path.write_text(text)
     if message is None:  # 15, 30: a first sample at the spacing is fine
         series = read_force_series(path, **kwargs)
         assert series.spacing == 15 and series.force.shape == (2, 2)
@@ -155,3 +156,6 @@ def test_a_target_is_read_with_times_offsets_and_named_columns(tmp_path):
     lammps.write_text(LAMMPS_HEADER + "1000 0 0\n1010 3 4\n1020 5 6\n")
     series = read_force_series(lammps, step_offset=1000)
     assert series.step.tolist() == [10, 20] and series.columns == ("c_f[1]", "c_f[2]")
+    only_y = tmp_path / "y.csv"
+    only_y.write_text("step,intruder_fy\n10,1\n20,2\n")
+    assert read_force_series(only_y).components == ("y",)  # not fitted as the x component

@@ -299,6 +299,8 @@ def test_velocities_a_run_replaces_are_named(good, tmp_path, capsys):
     (["--fit", "contact.mu", "--window", "150"], "--window", "multiple of the target's spacing"),
     (["--fit", "contact.mu", "--iterations", "0"], "--iterations", "at least 1"),
     (["--fit", "contact.mu", "--columns", "Fx"], "target.csv", "no column Fx"),
+    (["--fit", "intruder.velocity"], "--fit", "intruder.velocity cannot be fitted"),
+    (["--fit", "contact.mu", "--set", "system.lx=[0.2, 0.3]"], "system.lx", "list"),
 ])
 def test_fit_arguments_are_checked_before_anything_runs(args, name, message, tmp_path, capsys,
                                                         no_work):

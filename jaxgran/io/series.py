@@ -66,20 +66,23 @@ def read_force_series(path, columns=None, dt: float | None = None, step_offset: 
         text = path.read_text()
     except OSError as err:
         raise InputError(f"{path}: cannot read the target series ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: the target series is not a text file (not UTF-8)") from None
     lines = [line for line in text.splitlines() if line.strip()]
     if not lines:
         raise InputError(f"{path}: the target series is empty")
-    if lines[0].lstrip().startswith("#"):
-        names, table = _lammps_table(path, lines)
-    else:
-        names, table = _csv_table(path, lines)
-    wanted = _force_columns(path, names, columns, lammps=lines[0].lstrip().startswith("#"))
+    lammps = lines[0].lstrip().startswith("#")
+    names, table = _lammps_table(path, lines) if lammps else _csv_table(path, lines)
+    wanted = _force_columns(path, names, columns, lammps=lammps)
     step = _steps(path, names, table, dt) - int(step_offset)
     force = np.stack([table[:, names.index(c)] for c in wanted], axis=1)
     if not np.all(np.isfinite(force)):
         rows = np.flatnonzero(~np.all(np.isfinite(force), axis=1))
         raise InputError(f"{path}: the force columns hold NaN or infinite values (data row "
                          f"{rows[0] + 1}, {len(rows)} rows in all)")
+    if components is None and not columns and not lammps:
+        # the default CSV columns say which component they are
+        components = tuple("x" if c == "intruder_fx" else "y" for c in wanted)
     components = tuple(components or ("x", "y")[: len(wanted)])
     if len(components) != len(wanted) or not set(components) <= {"x", "y"}:
         raise InputError(f"{path}: components {components} do not match the columns {wanted}")

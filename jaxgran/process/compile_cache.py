@@ -26,8 +26,8 @@ on.
 
 One thing to know: an entry cut short by a process killed while writing it is never
 rewritten: JAX then warns ("Error reading persistent compilation cache entry") and compiles
-that program anew each time, which costs time, never results. Deleting the folder clears it. Once jaxgran is
-imported the cache holds the process's other JAX programs too.
+that program anew each time, which costs time, never results. Deleting the folder clears
+it. Once jaxgran is imported the cache holds the process's other JAX programs too.
 """
 
 from __future__ import annotations
@@ -58,6 +58,13 @@ def max_size_bytes() -> int:
 
         warnings.warn(f"{SIZE_VARIABLE}={value!r} is not a whole number of MB (or -1 for no "
                       "limit); the compilation cache is left without a limit", stacklevel=2)
+        return MAX_SIZE_BYTES
+    if mb == 0:
+        import warnings
+
+        warnings.warn(f"{SIZE_VARIABLE}=0 would drop every entry; the compilation cache is "
+                      "left without a limit (JAXGRAN_COMPILATION_CACHE=off turns it off)",
+                      stacklevel=2)
         return MAX_SIZE_BYTES
     return -1 if mb < 0 else mb * 1024**2
 
@@ -109,8 +116,8 @@ def _give_access_times(folder: Path) -> None:
         if not atime.exists():
             try:
                 atime.write_bytes(entry.stat().st_mtime_ns.to_bytes(8, "little"))
-            except OSError:
-                return
+            except OSError:  # evicted meanwhile by another process: the others still
+                continue
 
 
 def _have_filelock() -> bool:

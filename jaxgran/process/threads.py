@@ -112,7 +112,7 @@ def _claim_cores(allowed: list[int], n: int) -> list[int]:
     try:
         folder = _core_lock_folder()
         folder.mkdir(parents=True, exist_ok=True)
-    except OSError:
+    except (OSError, RuntimeError):  # RuntimeError: no home folder to be found
         return allowed[:n]
     chosen = []
     for core in allowed:
@@ -124,7 +124,7 @@ def _claim_cores(allowed: list[int], n: int) -> list[int]:
             continue
         try:
             fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
+        except OSError:  # held by another process, or no locks here (ENOLCK on NFS)
             fh.close()
             continue
         _CLAIMED.append(fh)

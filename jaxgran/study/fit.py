@@ -52,7 +52,7 @@ from . import config as cfg
 from . import experiment
 from .sensitivity import KEYS, chunk_samples_for, gradient_lists, parse_wrt
 
-__all__ = ["DEFAULT_WINDOW", "FitError", "fit", "read"]
+__all__ = ["DEFAULT_WINDOW", "FitError", "fit", "parse_fit_keys", "read"]
 
 #: steps per differentiated window: the window study (benchmarks/RESULTS.md) found jax.grad
 #: within 1e-5 of finite differences up to about this many steps
@@ -73,7 +73,8 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
         window: int | None = None, iterations: int = 40, columns=None, step_offset: int = 0,
         min_sensitivity: float = 0.01, tolerance: float = 1e-7, stages: int = 4,
         quiet: bool = False) -> dict:
-    """Fit `keys` (config keys, those of `jaxgran sens`) to the observed series `target`.
+    """Fit `keys` (config keys, those of `jaxgran sens` but `intruder.velocity`) to the
+    observed series `target`.
 
     **Arguments:**
     - `config`: a resolved run config (its packing, its values as the starting point).
@@ -92,7 +93,7 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
     `output.dir`, with `fit.png`). **Raises:** `FitError`, `cfg.ConfigError`, `InputError`.
     """
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
-    keys = parse_wrt(keys, "--fit")
+    keys = parse_fit_keys(keys)
     experiment.check_config(config)
     observed = read_force_series(target, columns, dt=config["run"]["dt"],
                                  step_offset=step_offset)
@@ -130,6 +131,12 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
                 say(f"  stage {stage + 1} of {len(spans)}: the first {span} steps")
                 u, rows = _minimize(here, u, iterations, tolerance, start, say)
                 history += [dict(row, stage=stage + 1, span=span) for row in rows]
+            # everything that runs the model again, inside the retry: a step of the
+            # Jacobian's differences can crowd the lists too
+            jac, residual = model.jacobian(u, JACOBIAN_STEP)
+            by_window = model.misfit_by_window(u)
+            start_series, fitted_series = model.checked_series(np.zeros(len(names))), \
+                model.checked_series(u)
             break
         except _Overflow:
             if room == ROOM[-1]:
@@ -138,7 +145,6 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
                                "packing's density; fit a shorter target") from None
             say(f"  the contact lists overflowed: again with {2 * room:g}x their room")
     fitted = start * np.exp(u)
-    jac, residual = model.jacobian(u, JACOBIAN_STEP)
     covariance = _covariance(jac, residual)
     sigma = fitted * np.sqrt(np.diag(covariance)) if covariance is not None else \
         np.full(len(names), np.nan)
@@ -148,7 +154,7 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
                   windows=plan["n_windows"], n_grains=system.n_grains, packing=source,
                   misfit_start=float(model.misfit(jnp.zeros(len(names)))),
                   misfit=float(model.misfit(jnp.asarray(u))), stages=spans,
-                  misfit_by_window=model.misfit_by_window(u), iterations=len(history),
+                  misfit_by_window=by_window, iterations=len(history),
                   wall_time_s=time.perf_counter() - t0, parameters={}, history=history)
     for k, key in enumerate(keys):
         result["parameters"][key] = dict(
@@ -160,7 +166,8 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
     folder = Path(out_dir or config["output"]["dir"])
     folder.mkdir(parents=True, exist_ok=True)
     atomic.write_text(folder / "fit.json", run_folder.json_text(result))
-    _figure(folder / "fit.png", model, observed, np.zeros(len(names)), u, keys, history)
+    _figure(folder / "fit.png", model.dt, observed, start_series, fitted_series, keys,
+            history)
     return result
 
 
@@ -171,6 +178,19 @@ def _chunk_steps(state, skin, dt) -> int:
                              initial=0.0)),
                 float(np.linalg.norm(np.asarray(state.intruder.velocity))), 1e-9)
     return max(1, min(200, int(0.25 * skin / (2 * speed * dt))))
+
+
+def parse_fit_keys(text) -> list[str]:
+    """The keys of `--fit`, checked (`sensitivity.parse_wrt`, less the intruder's velocity).
+    **Raises:** `cfg.ConfigError`."""
+    keys = parse_wrt(text, "--fit")
+    if "intruder.velocity" in keys:
+        # V lives in the state (the intruder's velocity and origin), which each window's
+        # start holds fixed: its gradient would see the first window only
+        raise cfg.ConfigError("--fit: intruder.velocity cannot be fitted (the intruder's "
+                              "speed is part of the state each window starts from); fit the "
+                              "contact parameters, intruder.diameter or grains.areal_density")
+    return keys
 
 
 def _refuse_weak(keys, sensitivity, min_sensitivity) -> None:
@@ -206,6 +226,11 @@ def _spans(observed, stages: int) -> list[int]:
 def _plan(observed, window, chunk_steps=200):
     """Sampling, window length and number of windows for the observed steps."""
     every = observed.spacing
+    if every > chunk_steps:
+        raise FitError(f"{observed.path}: the samples are {every} steps apart, more than the "
+                       f"{chunk_steps} steps the contact lists can be trusted for at this "
+                       "packing's speeds (they are rebuilt between samples only): give a "
+                       f"series sampled at least every {chunk_steps} steps")
     window = int(window or max(every, DEFAULT_WINDOW // every * every))
     if window % every:
         raise cfg.ConfigError(f"--window ({window}) must be a multiple of the series' "
@@ -336,11 +361,11 @@ def _covariance(jac, residual):
         return None
 
 
-def _figure(path, model, observed, u_start, u_fit, keys, history):
+def _figure(path, dt, observed, start_series, fitted_series, keys, history):
     from ..report.figures import draw_fit
 
-    draw_fit(path, observed.step * model.dt, observed.force, model.checked_series(u_start),
-             model.checked_series(u_fit), list(observed.components), keys, history)
+    draw_fit(path, observed.step * dt, observed.force, start_series, fitted_series,
+             list(observed.components), keys, history)
 
 
 def read(folder: str | Path) -> dict:

@@ -216,15 +216,18 @@ def atom_count(config: dict) -> int:
                     found = re.match(r"\s*(\d+)\s+atoms\b", line)
                     if found:
                         return int(found.group(1))
-        except OSError:
-            return 0
+        except (OSError, UnicodeDecodeError):
+            return 0  # read_packing says what is wrong with it, in one line
         return 0
+
+    def largest(value):  # a scan config's list: its largest member
+        return max(value) if isinstance(value, list) else value
+
     s, g = config["system"], config["grains"]
-    disk = math.pi * g["disk_diameter"] ** 2 / 4
-    dumbbell = 2 * math.pi * g["lobe_diameter"] ** 2 / 4
-    fraction = s["dumbbell_fraction"]
-    fraction = max(fraction) if isinstance(fraction, list) else fraction
-    phi = max(s["phi"]) if isinstance(s["phi"], list) else s["phi"]
-    grains = phi * s["lx"] * 2 * s["h"] / ((1 - fraction) * disk + fraction * dumbbell)
+    disk = math.pi * largest(g["disk_diameter"]) ** 2 / 4
+    dumbbell = 2 * math.pi * largest(g["lobe_diameter"]) ** 2 / 4
+    fraction = largest(s["dumbbell_fraction"])
+    grains = largest(s["phi"]) * largest(s["lx"]) * 2 * largest(s["h"]) / (
+        (1 - fraction) * disk + fraction * dumbbell)
     return int(grains * (1 + fraction))
 
