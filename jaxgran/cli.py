@@ -308,8 +308,9 @@ def main(argv=None) -> int:
         "(those of `jaxgran sens` but intruder.velocity) so that the simulated force on "
         "the intruder matches the observed series of --target (a CSV with "
         "timeseries.csv's columns, or a LAMMPS fix ave/time file) sample by sample, by "
-        "L-BFGS (optax) on gradients through windows of --window steps. Refuses a parameter the series cannot identify. Writes fit.json "
-        "(values, uncertainties, misfit history) and fit.png.")
+        "L-BFGS (optax) on gradients through windows of --window steps. Refuses a "
+        "parameter the series cannot identify. Writes fit.json (values, uncertainties, "
+        "misfit history) and fit.png.")
     _config_arguments(p)
     p.add_argument("--target", required=True, help="the observed series (CSV or LAMMPS)")
     p.add_argument("--fit", required=True,
