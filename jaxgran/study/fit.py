@@ -154,7 +154,7 @@ def fit(config: dict, target: str | Path, keys, out_dir: str | Path | None = Non
                   windows=plan["n_windows"], n_grains=system.n_grains, packing=source,
                   misfit_start=float(model.misfit(jnp.zeros(len(names)))),
                   misfit=float(model.misfit(jnp.asarray(u))), stages=spans,
-                  misfit_by_window=by_window, iterations=len(history),
+                  misfit_by_window=by_window, iterations=len(history) - len(spans),
                   wall_time_s=time.perf_counter() - t0, parameters={}, history=history)
     for k, key in enumerate(keys):
         result["parameters"][key] = dict(
