@@ -48,3 +48,49 @@ def crossing_times(xi, dt):
     t_in = (a + (-xi[a - 1]) / (xi[a] - xi[a - 1])) * dt
     t_out = (b + 1 + xi[b] / (xi[b] - xi[b + 1])) * dt
     return t_in, t_out
+
+
+def crowded_lattice(periodic_y: bool, params, dt: float, steps: int = 200):
+    """A jammed lattice of disks and dumbbells with random velocities, `steps` steps on:
+    walls (pushed 1.5e-4 m into the outer rows) and an intruder, or a box periodic in x and
+    y. **Returns:** `(system, state, lists)`."""
+    import jaxgran as jg
+
+    walls = not periodic_y
+    atoms = jg.lattice_atoms(lx=0.12, h=0.06, dumbbell_fraction=0.5, speed=1.0, seed=4,
+                             spacing=0.98, polydispersity=0.01, lobe_diameter=0.01,
+                             walls=walls, intruder=walls, intruder_diameter=0.02,
+                             intruder_velocity=0.5)
+    if walls:
+        position = atoms.position.copy()
+        wall = atoms.types == jg.systems.TYPE_WALL
+        position[wall, 1] -= 1.5e-4 * np.sign(position[wall, 1])
+        atoms = atoms.replace(position=position)
+    system, state, _ = jg.from_atoms(atoms, periodic_y=periodic_y, intruder_velocity=0.5)
+    state, lists, _, _ = jg.simulate(state, system, params, dt, steps, sample_every=100)
+    return system, state, lists
+
+
+def pushed_chain():
+    """47 grains (14 dumbbells) on a lattice with 5 um gaps, the first 1 um ahead of a 2 cm
+    intruder at 0.43 m/s: it pushes a chain of grains into each other. (At 0.5 m/s the
+    intruder moves exactly the first gap in two steps, and the first overlap is ~0: the
+    drag's derivative in D is then ill-conditioned, 1/sqrt(overlap).)
+    **Returns:** `(system, state, lists, skin)`, the lists valid at the start."""
+    import jaxgran as jg
+    from jaxgran.simulation import default_skin, prepare
+
+    system, state, _ = jg.from_atoms(pushed_chain_atoms(), 20.0, "disk",
+                                     intruder_velocity=0.43)
+    skin = default_skin(system)
+    lists, state, _ = prepare(state, system, skin)
+    return system, state, lists, skin
+
+
+def pushed_chain_atoms():
+    """The atoms of `pushed_chain` (for a data file)."""
+    import jaxgran as jg
+
+    return jg.lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3, intruder_diameter=0.02,
+                            spacing=1.0005, polydispersity=0.0, speed=0.05, seed=5)
+

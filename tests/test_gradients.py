@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from helpers import pushed_chain
 from jaxgran import gradients as G
 from jaxgran.simulation import default_skin, prepare
 
@@ -25,15 +26,8 @@ FD_STEP = dict(mu=1e-5, kn=1e-5, kt=1e-5, gamma_n=1e-5, gamma_t=1e-5, V=1e-5, D=
 
 @pytest.fixture(scope="module")
 def window():
-    """47 grains (14 dumbbells) on a lattice with 5 um gaps, the first 1 um ahead of a 2 cm
-    intruder at 0.43 m/s: it pushes a chain of grains into each other. (At 0.5 m/s the
-    intruder moves exactly the first gap in two steps, and the first overlap is ~0: the
-    drag's derivative in D is then ill-conditioned, 1/sqrt(overlap).)"""
-    atoms = jg.lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3, intruder_diameter=0.02,
-                             spacing=1.0005, polydispersity=0.0, speed=0.05, seed=5)
-    system, state, _ = jg.from_atoms(atoms, 20.0, "disk", intruder_velocity=0.43)
-    skin = default_skin(system)
-    lists, state, _ = prepare(state, system, skin)
+    """The pushed chain of `helpers.pushed_chain` (47 grains), its 400-step window."""
+    system, state, lists, skin = pushed_chain()
     params = jg.ContactParams(mu=0.5)
     value, grads, final = G.drag_gradient(state, system, lists, params, DT, wrt=G.PARAMETERS,
                                           skin=skin, setup=True, **WINDOW)

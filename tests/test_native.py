@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from helpers import crowded_lattice
 from jaxgran import forces, integrate, native
 from jaxgran import neighbors as nl
 from jaxgran.simulation import default_skin
@@ -36,19 +37,7 @@ def test_kernel_is_in_use_where_a_compiler_exists():
 def crowded(request):
     """A jammed lattice of disks and dumbbells with random velocities, 200 steps on: walls
     (pushed 1.5e-4 m into the outer rows) and an intruder, or a box periodic in x and y."""
-    walls = request.param == "walls_intruder"
-    atoms = jg.lattice_atoms(lx=0.12, h=0.06, dumbbell_fraction=0.5, speed=1.0, seed=4,
-                             spacing=0.98, polydispersity=0.01, lobe_diameter=0.01,
-                             walls=walls, intruder=walls, intruder_diameter=0.02,
-                             intruder_velocity=0.5)
-    if walls:
-        position = atoms.position.copy()
-        wall = atoms.types == jg.systems.TYPE_WALL
-        position[wall, 1] -= 1.5e-4 * np.sign(position[wall, 1])
-        atoms = atoms.replace(position=position)
-    system, state, _ = jg.from_atoms(atoms, periodic_y=not walls, intruder_velocity=0.5)
-    state, lists, _, _ = jg.simulate(state, system, FRICTIONAL, DT, 200, sample_every=100)
-    return system, state, lists
+    return crowded_lattice(request.param == "periodic_xy", FRICTIONAL, DT)
 
 
 def _inputs(system, state, lists):

@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
+from helpers import crowded_lattice, pushed_chain
 from jaxgran import forces, native
 from jaxgran import gradients as G
 from jaxgran import neighbors as nl
-from jaxgran.simulation import default_skin, prepare
+from jaxgran.simulation import default_skin
 from jaxgran.state import replace
 
 FRICTIONAL = jg.ContactParams(mu=0.5)
@@ -101,21 +102,8 @@ def hand_made(grazing=1e-12):
 
 
 def simulated(periodic_y):
-    """A jammed lattice of disks and dumbbells, 200 steps on (as tests/test_native.py): walls
-    pushed into the outer rows and an intruder, or a box periodic in x and y."""
-    walls = not periodic_y
-    atoms = jg.lattice_atoms(lx=0.12, h=0.06, dumbbell_fraction=0.5, speed=1.0, seed=4,
-                             spacing=0.98, polydispersity=0.01, lobe_diameter=0.01,
-                             walls=walls, intruder=walls, intruder_diameter=0.02,
-                             intruder_velocity=0.5)
-    if walls:
-        position = atoms.position.copy()
-        wall = atoms.types == jg.systems.TYPE_WALL
-        position[wall, 1] -= 1.5e-4 * np.sign(position[wall, 1])
-        atoms = atoms.replace(position=position)
-    system, state, _ = jg.from_atoms(atoms, periodic_y=periodic_y, intruder_velocity=0.5)
-    state, lists, _, _ = jg.simulate(state, system, FRICTIONAL, DT, 200, sample_every=100)
-    return system, state, lists
+    """tests/test_native.py's jammed lattice, 200 steps on."""
+    return crowded_lattice(periodic_y, FRICTIONAL, DT)
 
 
 @pytest.fixture(scope="module", params=["hand_made", "walls_intruder", "periodic_xy"])
@@ -331,11 +319,7 @@ WINDOW = dict(n_chunks=4, chunk_samples=5, sample_every=20)
 
 
 def test_drag_gradient_is_the_jax_backwards(monkeypatch):
-    atoms = jg.lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3, intruder_diameter=0.02,
-                             spacing=1.0005, polydispersity=0.0, speed=0.05, seed=5)
-    system, state, _ = jg.from_atoms(atoms, 20.0, "disk", intruder_velocity=0.43)
-    skin = default_skin(system)
-    lists, state, _ = prepare(state, system, skin)
+    system, state, lists, skin = pushed_chain()
     params = jg.ContactParams(mu=0.5)
 
     def gradient(native_backward):

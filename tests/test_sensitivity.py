@@ -6,16 +6,14 @@ import pytest
 from jaxgran import config as cfg
 from jaxgran import experiment, sensitivity
 from jaxgran.lammps_data import write_data
-from jaxgran.systems import lattice_atoms
+from helpers import pushed_chain_atoms
 
 
 @pytest.fixture(scope="module")
 def lattice_config(tmp_path_factory):
     path = tmp_path_factory.mktemp("lattice") / "lattice.data"
     # the pushed chain of test_gradients: 47 grains, contacts from the first steps
-    write_data(path, lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3,
-                                   intruder_diameter=0.02, spacing=1.0005, polydispersity=0.0,
-                                   speed=0.05, seed=5))
+    write_data(path, pushed_chain_atoms())
     return ["system.lx=0.1001", "system.h=0.04", "intruder.diameter=0.02",
             "intruder.velocity=0.43", "run.steps=400", "run.sample_every=20",
             "run.transient=0.0001", f'packing.file="{path}"']
