@@ -181,13 +181,10 @@ def resume(args) -> int:
     if (folder / "config.toml").exists() and (folder / "checkpoint.npz").exists():
         config = load_config(folder / "config.toml")
         check_checkpoint(folder, config)
-        from .process.threads import choose_for
-        from .study.inputs import atom_count
-
         if (folder / "packing.data").exists():  # the run's own copy of its packing
             config = dict(config, packing=dict(config["packing"],
                                                file=str(folder / "packing.data")))
-        choose_for(atom_count(config))
+        _choose_threads(config)
     try:
         summary = resume_experiment(args.dir, quiet=args.quiet)
     except RunError as err:
@@ -195,6 +192,14 @@ def resume(args) -> int:
         return 1
     _print_summary(summary)
     return 0
+
+
+def _choose_threads(config: dict) -> None:
+    """One process, one system: its size decides the thread count (before JAX's backend)."""
+    from .process.threads import choose_for
+    from .study.inputs import atom_count
+
+    choose_for(atom_count(config))
 
 
 def _writable(path: str, what: str) -> None:
@@ -414,11 +419,7 @@ def _dispatch(args) -> int:
         parse_wrt(args.wrt)
         check_config(config)
     if args.command in ("run", "sens", "fit", "pack"):
-        # one process, one system: its size decides the thread count (before JAX's backend)
-        from .process.threads import choose_for
-        from .study.inputs import atom_count
-
-        choose_for(atom_count(config))
+        _choose_threads(config)
     if args.command == "fit":
         _check_fit_arguments(config, args)
         return fit(config, args)

@@ -54,17 +54,14 @@ def max_size_bytes() -> int:
     try:
         mb = int(value)
     except ValueError:
+        mb = None
+    if mb is None or mb == 0:
         import warnings
 
-        warnings.warn(f"{SIZE_VARIABLE}={value!r} is not a whole number of MB (or -1 for no "
-                      "limit); the compilation cache is left without a limit", stacklevel=2)
-        return MAX_SIZE_BYTES
-    if mb == 0:
-        import warnings
-
-        warnings.warn(f"{SIZE_VARIABLE}=0 would drop every entry; the compilation cache is "
-                      "left without a limit (JAXGRAN_COMPILATION_CACHE=off turns it off)",
-                      stacklevel=2)
+        why = ("is not a whole number of MB (or -1 for no limit)" if mb is None else
+               "would drop every entry (JAXGRAN_COMPILATION_CACHE=off turns the cache off)")
+        warnings.warn(f"{SIZE_VARIABLE}={value!r} {why}; the compilation cache is left "
+                      "without a limit", stacklevel=2)
         return MAX_SIZE_BYTES
     return -1 if mb < 0 else mb * 1024**2
 
