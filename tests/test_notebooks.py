@@ -14,7 +14,8 @@ NOTEBOOKS = sorted(ROOT.glob("notebooks/*.ipynb")) + sorted(ROOT.glob("studies/*
 #: lines each notebook prints only when it got to its end with results
 FINISHED = {"gradients_and_calibration.ipynb": ("recovered k_n", "contact.mu: start 0.35, fitted"),
             "drag_study.ipynb": "mean contacts of type a / b",
-            "box_ladder.ipynb": "box ladder table done"}
+            "box_ladder.ipynb": "box ladder table done",
+            "findings.ipynb": "findings table done"}
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])

@@ -42,8 +42,8 @@ RESULTS = HERE / "results"
 SMALL_FILES = ("config.toml", "summary.json", "timeseries.csv")
 
 
-def collect(out_dir: str | Path, results: Path = RESULTS) -> int:
-    """Copy the small files of every member under `out_dir` into `results`.
+def collect(out_dir: str | Path, results: Path = RESULTS, names=SMALL_FILES) -> int:
+    """Copy the small files (`names`) of every member under `out_dir` into `results`.
 
     **Returns:** the number of member folders copied."""
     out = Path(out_dir)
@@ -53,7 +53,7 @@ def collect(out_dir: str | Path, results: Path = RESULTS) -> int:
             continue  # its packing is still being made
         target = results / member.relative_to(out)
         target.mkdir(parents=True, exist_ok=True)
-        for name in SMALL_FILES:
+        for name in names:
             if (member / name).exists():
                 shutil.copy2(member / name, target / name)
             else:
