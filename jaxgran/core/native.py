@@ -15,6 +15,14 @@ the same C++ style (each pair's forward recomputed, then its adjoint); `forces.g
 uses it as its backward pass in place of the JAX law's vjp, for the same reason as the forward
 (benchmarks/RESULTS.md, "native backward pass").
 
+Threads: the pair kernels (forward and vjp) cut the pair slots into `PIECES` contiguous pieces,
+one per thread of XLA's intra-op pool by default (the cores of `process.threads`), run them
+on that pool, each scattering into a private per-particle buffer, and sum the buffers in piece
+order. The results are a function of the piece count alone: bit-identical from run to run on
+a given number of threads, the one-thread kernel's to rounding on another (one piece is the
+serial loop, unchanged). Lists shorter than `2 * MIN_SLOTS_PER_PIECE` slots stay in one piece.
+The half list is built on one thread.
+
 What stays in JAX: the law itself is `contact.hertz_history`, which the kernels mirror line by
 line (the tests compare the forces and the vjp to the JAX law's to rounding); every platform
 other than the CPU; float32 states; and every analysis that needs per-pair results
@@ -63,6 +71,18 @@ VMAP_METHOD = "broadcast_all"
 # no OpenMP runtime); -w: jaxlib's FFI headers warn under GCC 12
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp-simd",
          "-std=c++17", "-shared", "-fPIC", "-w")
+
+
+#: the pair kernels' split over threads: the pair slots are cut into this many contiguous
+#: pieces, each scattering into its own buffer, the buffers summed in piece order (so the
+#: forces are a function of the piece count, bit-identical from run to run). None: one piece
+#: per thread of XLA's intra-op pool, i.e. per core the process may use (`process.threads`).
+#: Read when a call is traced; the tests set it to split small systems on any machine.
+PIECES: int | None = None
+#: the fewest pair slots a piece holds: shorter lists run in fewer pieces, one below twice
+#: this (a hand-off to the pool costs more than a short piece gains; benchmarks/RESULTS.md,
+#: "a parallel native step")
+MIN_SLOTS_PER_PIECE = 4096
 
 
 class NativeBuildError(RuntimeError):
@@ -189,7 +209,8 @@ def _float_inputs(position, velocity, spin, spring, lists, system, params, dt):
 
 def _attributes(system, update_spring: bool) -> dict:
     return dict(periodic_y=np.int64(bool(system.periodic_y)),
-                update_spring=np.int64(bool(update_spring)))
+                update_spring=np.int64(bool(update_spring)), pieces=np.int64(PIECES or 0),
+                min_slots=np.int64(MIN_SLOTS_PER_PIECE))
 
 
 def grain_forces(position, velocity, spin, spring, lists, system, params, dt,

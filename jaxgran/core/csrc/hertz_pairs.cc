@@ -19,11 +19,20 @@
 //   F_t       = -polyhertz (k_t s + m_eff gamma_t vtr), capped at mu |F_n|
 //   torque_i  = r_i t, torque_j = r_j t, t = (del_y F_t,x - del_x F_t,y) / r
 // Force +F on i, -F on j; rows >= n_mobile (walls, padding) receive nothing.
+//
+// Threads: the pair slots are cut into P contiguous pieces (P = the threads of XLA's intra-op
+// pool, fewer on short lists: `Split`); each piece runs the law over its slots and scatters
+// into a private per-particle buffer, then the buffers are summed in piece order, split by
+// particle rows. No atomics and no split that depends on timing: the result is a function of
+// P only (bit-identical from run to run at one thread count; P = 1 is the serial code).
 
 #include <algorithm>
+#include <atomic>
 #include <climits>
 #include <cmath>
 #include <cstdint>
+#include <memory>
+#include <thread>
 #include <vector>
 
 #include "xla/ffi/api/ffi.h"
@@ -31,6 +40,60 @@
 namespace ffi = xla::ffi;
 
 namespace {
+
+// How a loop over K slots is cut into pieces: piece p holds [begin(p), end(p)), boundaries
+// on multiples of 64 slots (the half list's alignment: whole cache lines, and the same
+// vectorized body for every piece).
+struct Split {
+  int64_t pieces, size, total;
+  int64_t begin(int64_t p) const { return std::min(total, p * size); }
+  int64_t end(int64_t p) const { return std::min(total, (p + 1) * size); }
+};
+
+// `requested` pieces (0: one per thread of the pool), at most one per `min_slots` slots.
+Split split_slots(int64_t total, int64_t pool_threads, int64_t requested, int64_t min_slots) {
+  int64_t pieces = requested > 0 ? requested : std::max<int64_t>(1, pool_threads);
+  pieces = std::min(pieces, std::max<int64_t>(1, total / std::max<int64_t>(1, min_slots)));
+  const int64_t align = 64;
+  const int64_t size = ((total + pieces - 1) / pieces + align - 1) / align * align;
+  return Split{pieces, std::max<int64_t>(size, 1), total};
+}
+
+// Runs body(p) for p in [0, count): the calling thread and up to count - 1 tasks on XLA's
+// pool take piece numbers from a shared counter until none are left. Which thread runs a
+// piece changes nothing (each writes only its own outputs); the caller returns once every
+// piece is done. A task that starts late finds no piece and touches nothing of the caller's
+// (the counters live in a shared_ptr), and the caller never waits for a task to start, so a
+// busy or absent pool only costs the parallelism.
+template <typename Body>
+void run_pieces(ffi::ThreadPool* pool, int64_t count, const Body& body) {
+  if (count <= 1 || pool == nullptr) {
+    for (int64_t p = 0; p < count; ++p) body(p);
+    return;
+  }
+  struct Counters {
+    std::atomic<int64_t> next{0}, done{0};
+  };
+  auto counters = std::make_shared<Counters>();
+  const Body* shared_body = &body;
+  auto work = [counters, shared_body, count]() {
+    for (int64_t p; (p = counters->next.fetch_add(1)) < count;) {
+      (*shared_body)(p);
+      counters->done.fetch_add(1, std::memory_order_release);
+    }
+  };
+  const int64_t helpers = std::min<int64_t>(count, pool->num_threads()) - 1;
+  for (int64_t t = 0; t < helpers; ++t) pool->Schedule([work] { work(); });
+  work();
+  for (int spins = 0; counters->done.load(std::memory_order_acquire) < count; ++spins) {
+    if (spins > 1000) std::this_thread::yield();
+  }
+}
+
+// Rows [begin, end) of `rows` rows cut into `pieces` contiguous ranges (for the reductions).
+inline int64_t row_begin(int64_t rows, int64_t pieces, int64_t p) {
+  return rows * p / pieces;
+}
 
 struct Law {
   double kn, kt, gamma_n, gamma_t, mu, dt, lx, ly, inv_lx, inv_ly;
@@ -111,7 +174,7 @@ inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double
                  touching ? sy : 0.0};
 }
 
-// The law over all slots into per-slot results. Everything the loop touches is a restrict
+// The law over slots [k_begin, k_end) into per-slot results. Everything the loop touches is a restrict
 // parameter (GCC trusts restrict on parameters only) and the loop stores nothing into the
 // particles, so it vectorizes (AVX-512 gathers for the particle data).
 template <bool periodic_y, bool update_spring>
@@ -122,9 +185,10 @@ void law_loop(const Law& law, const double* __restrict x, const double* __restri
               const double* __restrict meff, const double* __restrict red,
               const double* __restrict spring_in, double* __restrict spring_out,
               double* __restrict pair_fx, double* __restrict pair_fy,
-              double* __restrict pair_t, int64_t n, int64_t k_total) {
+              double* __restrict pair_t, int64_t n, int64_t k_total, int64_t k_begin,
+              int64_t k_end) {
   const int32_t last = static_cast<int32_t>(n - 1);
-  for (int64_t k = 0; k < k_total; ++k) {
+  for (int64_t k = k_begin; k < k_end; ++k) {
     // a slot holds a pair iff both indices are particles (`ContactLists.candidate`, as
     // neighbors._pair_constants defines it; reading that bool array defeats vectorization);
     // empty slots hold N, clipped to N - 1 like jnp.take(mode="clip")
@@ -143,7 +207,33 @@ void law_loop(const Law& law, const double* __restrict x, const double* __restri
   }
 }
 
-// The forces of one member (see GrainForcesImpl for the layouts).
+// Scatter of slots [k_begin, k_end) with mode="drop": only mobile rows receive force and
+// torque. (Summing the sorted i side in registers was slower: its branch is unpredictable.)
+// f [n_mobile, 2] and tq [n_mobile] (stride 2 and 1) or one [n_mobile, 3] buffer (f = buffer,
+// tq = buffer + 2, stride 3).
+inline void scatter_pairs(const int32_t* __restrict pi, const int32_t* __restrict pj,
+                          const double* __restrict pair_fx, const double* __restrict pair_fy,
+                          const double* __restrict pair_t, double* __restrict f,
+                          double* __restrict tq,
+                          int64_t f_stride, int64_t t_stride, int64_t n_mobile,
+                          int64_t k_begin, int64_t k_end) {
+  for (int64_t k = k_begin; k < k_end; ++k) {
+    const int64_t si = pi[k], sj = pj[k];
+    if (si >= 0 && si < n_mobile) {
+      f[f_stride * si] += pair_fx[k];
+      f[f_stride * si + 1] += pair_fy[k];
+      tq[t_stride * si] += pair_t[k];
+    }
+    if (sj >= 0 && sj < n_mobile) {
+      f[f_stride * sj] -= pair_fx[k];
+      f[f_stride * sj + 1] -= pair_fy[k];
+      tq[t_stride * sj] += pair_t[k];
+    }
+  }
+}
+
+// The forces of one member (see GrainForcesImpl for the layouts), in `split.pieces` pieces
+// on `pool`.
 void grain_forces_one(const double* __restrict x, const double* __restrict v,
                       const double* __restrict w, const double* __restrict spring_in,
                       const int32_t* __restrict pi, const int32_t* __restrict pj,
@@ -152,46 +242,64 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
                       const double* __restrict r, const double* __restrict s,
                       double* __restrict f, double* __restrict tq, double* __restrict sp,
                       int64_t n, int64_t k_total, int64_t n_mobile, bool periodic_y,
-                      bool update_spring) {
+                      bool update_spring, const Split& split, ffi::ThreadPool* pool) {
   // x, v [N, 2], w [N], spring_in [2, K], pair slots [K], r (radii) [n_mobile], s (scalars)
   // [8]; out: f [n_mobile, 2], tq [n_mobile], sp [2, K]
   const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
 
-  for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
-  for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
-
-  // 1. the law over all slots into per-slot results (no stores to particles: vectorizable).
-  //    One thread: splitting this loop over XLA's pool was slower at 8k and, at 33k, no
-  //    faster than the whole step on one core (benchmarks/RESULTS.md).
+  // the law over the slots into per-slot results (no stores to particles: vectorizable),
+  // spring histories per slot (each piece writes its own slots)
   static thread_local std::vector<double> scratch;
-  scratch.resize(3 * static_cast<size_t>(k_total));
+  const int64_t pieces = split.pieces;
+  const size_t private_size = pieces > 1 ? 3 * static_cast<size_t>(n_mobile) : 0;
+  scratch.resize(3 * static_cast<size_t>(k_total) + pieces * private_size);
   double* __restrict pair_fx = scratch.data();
   double* __restrict pair_fy = pair_fx + k_total;
   double* __restrict pair_t = pair_fy + k_total;
+  double* __restrict own = pair_t + k_total;  // [pieces, n_mobile, 3] where pieces > 1
   auto loop = periodic_y ? (update_spring ? law_loop<true, true> : law_loop<true, false>)
                          : (update_spring ? law_loop<false, true> : law_loop<false, false>);
-  loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
-       pair_t, n, k_total);
-  // 2. scatter with mode="drop": only mobile rows receive force and torque. (Summing the
-  //    sorted i side in registers was slower: its branch is unpredictable.)
-  for (int64_t k = 0; k < k_total; ++k) {
-    const int64_t si = pi[k], sj = pj[k];
-    if (si >= 0 && si < n_mobile) {
-      f[2 * si] += pair_fx[k];
-      f[2 * si + 1] += pair_fy[k];
-      tq[si] += pair_t[k];
-    }
-    if (sj >= 0 && sj < n_mobile) {
-      f[2 * sj] -= pair_fx[k];
-      f[2 * sj + 1] -= pair_fy[k];
-      tq[sj] += pair_t[k];
-    }
+
+  if (pieces == 1) {  // the serial kernel: scatter straight into the outputs
+    for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
+    for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
+    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
+         pair_t, n, k_total, 0, k_total);
+    scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, f, tq, 2, 1, n_mobile, 0, k_total);
+    // torque_i = r_i t: summed per particle, times its radius once
+    for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
+    return;
   }
-  // torque_i = r_i t: summed per particle, times its radius once
-  for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
+  // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer
+  run_pieces(pool, pieces, [&](int64_t p) {
+    double* buffer = own + p * private_size;
+    for (size_t m = 0; m < private_size; ++m) buffer[m] = 0.0;
+    const int64_t k0 = split.begin(p), k1 = split.end(p);
+    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
+         pair_t, n, k_total, k0, k1);
+    scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, buffer, buffer + 2, 3, 3, n_mobile, k0,
+                  k1);
+  });
+  // the buffers summed in piece order, rows split over the pool
+  run_pieces(pool, pieces, [&](int64_t p) {
+    const int64_t m1 = row_begin(n_mobile, pieces, p + 1);
+    for (int64_t m = row_begin(n_mobile, pieces, p); m < m1; ++m) {
+      double fx = 0.0, fy = 0.0, t = 0.0;
+      for (int64_t q = 0; q < pieces; ++q) {
+        const double* b = own + q * private_size + 3 * m;
+        fx += b[0];
+        fy += b[1];
+        t += b[2];
+      }
+      f[2 * m] = fx;
+      f[2 * m + 1] = fy;
+      tq[m] = t * r[m];
+    }
+  });
 }
 
-ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
+ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
+                           ffi::Buffer<ffi::F64> position,   // [N, 2]
                            ffi::Buffer<ffi::F64> velocity,   // [N, 2]
                            ffi::Buffer<ffi::F64> spin,       // [N]
                            ffi::Buffer<ffi::F64> spring,     // [2, K]
@@ -206,14 +314,17 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
                            ffi::ResultBuffer<ffi::F64> force,       // [n_mobile, 2]
                            ffi::ResultBuffer<ffi::F64> torque,      // [n_mobile]
                            ffi::ResultBuffer<ffi::F64> spring_out,  // [2, K]
-                           int64_t periodic_y, int64_t update_spring) {
+                           int64_t periodic_y, int64_t update_spring, int64_t pieces,
+                           int64_t min_slots) {
   // one member, or a batch under jax.vmap (vmap_method="broadcast_all": every operand gets
-  // the same leading batch dimensions)
+  // the same leading batch dimensions), each member split over the pool (pieces: 0 for one
+  // per thread of the pool, at most one per min_slots slots)
   const int64_t n = spin.dimensions().back();
   const int64_t k_total = pair_i.dimensions().back();
   const int64_t n_mobile = radius.dimensions().back();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const int64_t batch = spin.element_count() / n;
+  const Split split = split_slots(k_total, pool.num_threads(), pieces, min_slots);
   for (int64_t b = 0; b < batch; ++b) {
     grain_forces_one(position.typed_data() + b * 2 * n, velocity.typed_data() + b * 2 * n,
                      spin.typed_data() + b * n, spring.typed_data() + b * 2 * k_total,
@@ -224,7 +335,7 @@ ffi::Error GrainForcesImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
                      force->typed_data() + b * 2 * n_mobile,
                      torque->typed_data() + b * n_mobile,
                      spring_out->typed_data() + b * 2 * k_total, n, k_total, n_mobile,
-                     periodic_y != 0, update_spring != 0);
+                     periodic_y != 0, update_spring != 0, split, &pool);
   }
   return ffi::Error::Success();
 }
@@ -479,7 +590,7 @@ __attribute__((optimize("no-trapping-math"))) inline PairGrad pair_law_vjp(
                   g_kn, g_kt, g_gamma_n, g_gamma_t, g_mu, g_dt, g_lx, g_ly, t};
 }
 
-// The adjoint over all slots into per-slot cotangents (no stores into particles, so it
+// The adjoint over slots [k_begin, k_end) into per-slot cotangents (no stores into particles, so it
 // vectorizes, as law_loop), the per-slot inputs' cotangents written directly, the scalars'
 // summed. `g_particle` is [3, N]: the cotangents of force x, y and of r_m t (torque / r_m
 // times r_m) per particle, 0 on rows >= n_mobile (the forward's scatter drops those).
@@ -493,7 +604,7 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
     const double* __restrict g_spring_out, double* __restrict g_spring_in,
     double* __restrict g_rad_i, double* __restrict g_rad_j, double* __restrict g_meff,
     double* __restrict g_red, double* __restrict pair_g, double* __restrict g_scalars,
-    int64_t n, int64_t k_total) {
+    int64_t n, int64_t k_total, int64_t k_begin, int64_t k_end) {
   const int32_t last = static_cast<int32_t>(n - 1);
   const double* __restrict gpx = g_particle;
   const double* __restrict gpy = g_particle + n;
@@ -511,7 +622,7 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
          s_ly = 0.0;
   // (the sums reorder freely: a vectorized reduction, rounding-level differences only)
 #pragma omp simd reduction(+ : s_kn, s_kt, s_gn, s_gt, s_mu, s_dt, s_lx, s_ly)
-  for (int64_t k = 0; k < k_total; ++k) {
+  for (int64_t k = k_begin; k < k_end; ++k) {
     const bool cand = (pi[k] <= last) & (pj[k] <= last);
     const int32_t i = pi[k] < 0 ? 0 : (pi[k] > last ? last : pi[k]);
     const int32_t j = pj[k] < 0 ? 0 : (pj[k] > last ? last : pj[k]);
@@ -556,52 +667,13 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
   g_scalars[7] = s_ly;
 }
 
-// The vjp of one member (layouts as grain_forces_one; the g_ arrays are the cotangents of the
-// array of the same name: g_f [n_mobile, 2], g_tq [n_mobile], g_sp [2, K] in; g_x, g_v [N, 2],
-// g_w [N], g_spring [2, K], g_rad_i, g_rad_j, g_meff, g_red [K], g_r [n_mobile], g_s [8] out).
-void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v,
-                          const double* __restrict w, const double* __restrict spring_in,
-                          const int32_t* __restrict pi, const int32_t* __restrict pj,
-                          const double* __restrict rad_i, const double* __restrict rad_j,
-                          const double* __restrict meff, const double* __restrict red,
-                          const double* __restrict r, const double* __restrict s,
-                          const double* __restrict g_f, const double* __restrict g_tq,
-                          const double* __restrict g_sp, double* __restrict g_x,
-                          double* __restrict g_v, double* __restrict g_w,
-                          double* __restrict g_spring, double* __restrict g_rad_i,
-                          double* __restrict g_rad_j, double* __restrict g_meff,
-                          double* __restrict g_red, double* __restrict g_r,
-                          double* __restrict g_s, int64_t n, int64_t k_total,
-                          int64_t n_mobile, bool periodic_y, bool update_spring) {
-  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
-
-  // 1. per-particle output cotangents as gathers will read them: [3, N], zero beyond
-  //    n_mobile (the forward drops those rows). torque_m = r_m sum t: g(sum t)_m = r_m g_tq_m.
-  static thread_local std::vector<double> scratch;
-  scratch.resize(9 * static_cast<size_t>(n) + 7 * static_cast<size_t>(k_total));
-  double* __restrict g_particle = scratch.data();
-  double* __restrict pair_g = g_particle + 3 * n;
-  double* __restrict acc = pair_g + 7 * k_total;  // [N, 6], step 3
-  for (int64_t m = 0; m < n; ++m) {
-    const bool mobile = m < n_mobile;
-    g_particle[m] = mobile ? g_f[2 * m] : 0.0;
-    g_particle[n + m] = mobile ? g_f[2 * m + 1] : 0.0;
-    g_particle[2 * n + m] = mobile ? g_tq[m] * r[m] : 0.0;
-  }
-
-  // 2. the per-pair adjoint into per-slot cotangents
-  auto loop = periodic_y
-                  ? (update_spring ? law_vjp_loop<true, true> : law_vjp_loop<true, false>)
-                  : (update_spring ? law_vjp_loop<false, true> : law_vjp_loop<false, false>);
-  loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp, g_spring,
-       g_rad_i, g_rad_j, g_meff, g_red, pair_g, g_s, n, k_total);
-
-  // 3. transpose of the gathers (jnp.take(mode="clip")): del = x_i - x_j, vr = v_i - v_j
-  //    scatter +/- into both particles, walls included (their positions move the forces on
-  //    grains); spins enter per side; and the forward torque per radius summed per particle
-  //    for g_r (torque = r_m sum t; only mobile rows are read back). Accumulated in one
-  //    [N, 6] row per particle, copied out after: one cache line per side of a pair instead
-  //    of four arrays (1.1x faster for the whole kernel).
+// Step 3 of the vjp for slots [k_begin, k_end): the per-slot cotangents `pair_g` [7, K]
+// scattered into `acc` [N, 6] (see grain_forces_vjp_one).
+inline void scatter_pair_cotangents(const double* __restrict pair_g,
+                                    const int32_t* __restrict pi,
+                                    const int32_t* __restrict pj, double* __restrict acc,
+                                    int64_t n, int64_t k_total, int64_t k_begin,
+                                    int64_t k_end) {
   const double* __restrict p_dx = pair_g;
   const double* __restrict p_dy = pair_g + k_total;
   const double* __restrict p_vrx = pair_g + 2 * k_total;
@@ -609,9 +681,8 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
   const double* __restrict p_wi = pair_g + 4 * k_total;
   const double* __restrict p_wj = pair_g + 5 * k_total;
   const double* __restrict p_t = pair_g + 6 * k_total;
-  for (int64_t m = 0; m < 6 * n; ++m) acc[m] = 0.0;
   const int64_t last = n - 1;
-  for (int64_t k = 0; k < k_total; ++k) {
+  for (int64_t k = k_begin; k < k_end; ++k) {
     const int64_t si = pi[k], sj = pj[k];
     // (empty slots clip both sides to N - 1 and add zeros there)
     double* a = acc + 6 * (si < 0 ? 0 : (si > last ? last : si));
@@ -629,17 +700,110 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
     b[4] += p_wj[k];
     b[5] += p_t[k];
   }
-  for (int64_t m = 0; m < n; ++m) {
+}
+
+// Rows [m_begin, m_end) of the accumulated [N, 6] into the particle cotangents.
+inline void copy_out_cotangents(const double* __restrict acc, const double* __restrict g_tq,
+                                double* __restrict g_x, double* __restrict g_v,
+                                double* __restrict g_w, double* __restrict g_r, int64_t n,
+                                int64_t n_mobile, int64_t m_begin, int64_t m_end) {
+  for (int64_t m = m_begin; m < m_end; ++m) {
     g_x[2 * m] = acc[6 * m];
     g_x[2 * m + 1] = acc[6 * m + 1];
     g_v[2 * m] = acc[6 * m + 2];
     g_v[2 * m + 1] = acc[6 * m + 3];
     g_w[m] = acc[6 * m + 4];
+    if (m < n_mobile) g_r[m] = g_tq[m] * acc[6 * m + 5];
   }
-  for (int64_t m = 0; m < n_mobile; ++m) g_r[m] = g_tq[m] * acc[6 * m + 5];
 }
 
-ffi::Error GrainForcesVjpImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
+// The pieces' private [N, 6] rows and scalar sums (a thread's own, reused between calls).
+std::vector<double>& vjp_piece_buffers() {
+  static thread_local std::vector<double> buffers;
+  return buffers;
+}
+
+// The vjp of one member (layouts as grain_forces_one; the g_ arrays are the cotangents of the
+// array of the same name: g_f [n_mobile, 2], g_tq [n_mobile], g_sp [2, K] in; g_x, g_v [N, 2],
+// g_w [N], g_spring [2, K], g_rad_i, g_rad_j, g_meff, g_red [K], g_r [n_mobile], g_s [8] out).
+void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v,
+                          const double* __restrict w, const double* __restrict spring_in,
+                          const int32_t* __restrict pi, const int32_t* __restrict pj,
+                          const double* __restrict rad_i, const double* __restrict rad_j,
+                          const double* __restrict meff, const double* __restrict red,
+                          const double* __restrict r, const double* __restrict s,
+                          const double* __restrict g_f, const double* __restrict g_tq,
+                          const double* __restrict g_sp, double* __restrict g_x,
+                          double* __restrict g_v, double* __restrict g_w,
+                          double* __restrict g_spring, double* __restrict g_rad_i,
+                          double* __restrict g_rad_j, double* __restrict g_meff,
+                          double* __restrict g_red, double* __restrict g_r,
+                          double* __restrict g_s, int64_t n, int64_t k_total,
+                          int64_t n_mobile, bool periodic_y, bool update_spring,
+                          const Split& split, ffi::ThreadPool* pool) {
+  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
+
+  // 1. per-particle output cotangents as gathers will read them: [3, N], zero beyond
+  //    n_mobile (the forward drops those rows). torque_m = r_m sum t: g(sum t)_m = r_m g_tq_m.
+  static thread_local std::vector<double> scratch;
+  scratch.resize(9 * static_cast<size_t>(n) + 7 * static_cast<size_t>(k_total));
+  double* __restrict g_particle = scratch.data();
+  double* __restrict pair_g = g_particle + 3 * n;
+  double* __restrict acc = pair_g + 7 * k_total;  // [N, 6], step 3
+  for (int64_t m = 0; m < n; ++m) {
+    const bool mobile = m < n_mobile;
+    g_particle[m] = mobile ? g_f[2 * m] : 0.0;
+    g_particle[n + m] = mobile ? g_f[2 * m + 1] : 0.0;
+    g_particle[2 * n + m] = mobile ? g_tq[m] * r[m] : 0.0;
+  }
+
+  // 2. the per-pair adjoint into per-slot cotangents, and 3. the transpose of the gathers
+  //    (jnp.take(mode="clip")): del = x_i - x_j, vr = v_i - v_j scatter +/- into both
+  //    particles, walls included (their positions move the forces on grains); spins enter
+  //    per side; and the forward torque per radius summed per particle for g_r (torque =
+  //    r_m sum t; only mobile rows are read back). Accumulated in one [N, 6] row per
+  //    particle, copied out after: one cache line per side of a pair instead of four arrays
+  //    (1.1x faster for the whole kernel). In pieces: each piece its slots, its own [N, 6]
+  //    and its own scalar sums, summed in piece order after.
+  auto loop = periodic_y
+                  ? (update_spring ? law_vjp_loop<true, true> : law_vjp_loop<true, false>)
+                  : (update_spring ? law_vjp_loop<false, true> : law_vjp_loop<false, false>);
+  const int64_t pieces = split.pieces;
+  const size_t acc_size = 6 * static_cast<size_t>(n) + 8;  // [N, 6] and the 8 scalar sums
+  std::vector<double>& extra = vjp_piece_buffers();
+  if (pieces > 1) extra.resize(pieces * acc_size);
+  run_pieces(pool, pieces, [&](int64_t p) {
+    const int64_t k0 = split.begin(p), k1 = split.end(p);
+    double* __restrict own = pieces > 1 ? extra.data() + p * acc_size : acc;
+    double* __restrict own_s = pieces > 1 ? own + 6 * n : g_s;
+    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp,
+         g_spring, g_rad_i, g_rad_j, g_meff, g_red, pair_g, own_s, n, k_total, k0, k1);
+    for (int64_t m = 0; m < 6 * n; ++m) own[m] = 0.0;
+    scatter_pair_cotangents(pair_g, pi, pj, own, n, k_total, k0, k1);
+  });
+  if (pieces == 1) {
+    copy_out_cotangents(acc, g_tq, g_x, g_v, g_w, g_r, n, n_mobile, 0, n);
+    return;
+  }
+  // the pieces' rows summed in piece order (into the first piece's), rows split over the pool
+  run_pieces(pool, pieces, [&](int64_t p) {
+    const int64_t m0 = row_begin(n, pieces, p), m1 = row_begin(n, pieces, p + 1);
+    double* __restrict total = extra.data();
+    for (int64_t q = 1; q < pieces; ++q) {
+      const double* __restrict part = extra.data() + q * acc_size;
+      for (int64_t m = 6 * m0; m < 6 * m1; ++m) total[m] += part[m];
+    }
+    copy_out_cotangents(total, g_tq, g_x, g_v, g_w, g_r, n, n_mobile, m0, m1);
+  });
+  for (int64_t c = 0; c < 8; ++c) {
+    double sum = 0.0;
+    for (int64_t q = 0; q < pieces; ++q) sum += extra[q * acc_size + 6 * n + c];
+    g_s[c] = sum;
+  }
+}
+
+ffi::Error GrainForcesVjpImpl(ffi::ThreadPool pool,
+                              ffi::Buffer<ffi::F64> position,   // [N, 2]
                               ffi::Buffer<ffi::F64> velocity,   // [N, 2]
                               ffi::Buffer<ffi::F64> spin,       // [N]
                               ffi::Buffer<ffi::F64> spring,     // [2, K]
@@ -664,13 +828,16 @@ ffi::Error GrainForcesVjpImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
                               ffi::ResultBuffer<ffi::F64> g_reduced,   // [K]
                               ffi::ResultBuffer<ffi::F64> g_radius,    // [n_mobile]
                               ffi::ResultBuffer<ffi::F64> g_scalars,   // [8]
-                              int64_t periodic_y, int64_t update_spring) {
-  // one member, or a batch under jax.vmap ("broadcast_all", as GrainForcesImpl)
+                              int64_t periodic_y, int64_t update_spring, int64_t pieces,
+                              int64_t min_slots) {
+  // one member, or a batch under jax.vmap ("broadcast_all", as GrainForcesImpl), each member
+  // split over the pool as GrainForcesImpl's
   const int64_t n = spin.dimensions().back();
   const int64_t k_total = pair_i.dimensions().back();
   const int64_t n_mobile = radius.dimensions().back();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const int64_t batch = spin.element_count() / n;
+  const Split split = split_slots(k_total, pool.num_threads(), pieces, min_slots);
   for (int64_t b = 0; b < batch; ++b) {
     const int64_t bn = b * n, bk = b * k_total, bm = b * n_mobile;
     grain_forces_vjp_one(
@@ -685,7 +852,7 @@ ffi::Error GrainForcesVjpImpl(ffi::Buffer<ffi::F64> position,   // [N, 2]
         g_radius_j->typed_data() + bk, g_m_eff->typed_data() + bk,
         g_reduced->typed_data() + bk, g_radius->typed_data() + bm,
         g_scalars->typed_data() + b * 8, n, k_total, n_mobile, periodic_y != 0,
-        update_spring != 0);
+        update_spring != 0, split, &pool);
   }
   return ffi::Error::Success();
 }
@@ -801,6 +968,7 @@ ffi::Error HalfListImpl(ffi::Buffer<ffi::F64> position,  // [N, 2]
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
     JaxgranGrainForces, GrainForcesImpl,
     ffi::Ffi::Bind()
+        .Ctx<ffi::ThreadPool>()
         .Arg<ffi::Buffer<ffi::F64>>()
         .Arg<ffi::Buffer<ffi::F64>>()
         .Arg<ffi::Buffer<ffi::F64>>()
@@ -817,11 +985,14 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Ret<ffi::Buffer<ffi::F64>>()
         .Ret<ffi::Buffer<ffi::F64>>()
         .Attr<int64_t>("periodic_y")
-        .Attr<int64_t>("update_spring"));
+        .Attr<int64_t>("update_spring")
+        .Attr<int64_t>("pieces")
+        .Attr<int64_t>("min_slots"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
     JaxgranGrainForcesVjp, GrainForcesVjpImpl,
     ffi::Ffi::Bind()
+        .Ctx<ffi::ThreadPool>()
         .Arg<ffi::Buffer<ffi::F64>>()  // position
         .Arg<ffi::Buffer<ffi::F64>>()  // velocity
         .Arg<ffi::Buffer<ffi::F64>>()  // spin
@@ -848,7 +1019,9 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Ret<ffi::Buffer<ffi::F64>>()  // g_radius
         .Ret<ffi::Buffer<ffi::F64>>()  // g_scalars
         .Attr<int64_t>("periodic_y")
-        .Attr<int64_t>("update_spring"));
+        .Attr<int64_t>("update_spring")
+        .Attr<int64_t>("pieces")
+        .Attr<int64_t>("min_slots"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
     JaxgranHalfList, HalfListImpl,

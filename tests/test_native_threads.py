@@ -1,0 +1,165 @@
+"""The native pair kernels split over threads (`native.PIECES`, `hertz_pairs.cc`'s
+`run_pieces`): P pieces of the pair slots, each scattering into its own buffer, summed in
+piece order. The forces and their vjp in P pieces equal the one-piece kernel's (and the JAX
+law's) to rounding, the per-slot springs bit for bit; repeated calls at one P are
+bit-identical; by default P follows the process's thread count (`JAXGRAN_CPU_THREADS`, a
+subprocess each), and a short simulation on two threads is the same in two runs."""
+
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import numpy as np
+import pytest
+
+import jaxgran as jg
+from helpers import crowded_lattice
+from jaxgran import forces, native
+
+FRICTIONAL = jg.ContactParams(mu=0.5)
+DT = 2e-6
+
+pytestmark = pytest.mark.skipif(os.environ.get(native.ENVIRONMENT_VARIABLE) == "off",
+                                reason="JAXGRAN_NATIVE=off")
+
+
+@pytest.fixture(scope="module", params=["walls_intruder", "periodic_xy"])
+def crowded(request):
+    """tests/test_native.py's jammed lattice (512 pair slots), 200 steps on."""
+    if not native.available():
+        pytest.skip("the native kernel is not in use here")
+    return crowded_lattice(request.param == "periodic_xy", FRICTIONAL, DT)
+
+
+@pytest.fixture
+def split_small(monkeypatch):
+    """Pieces of 64 slots at the least, so that a few hundred atoms split."""
+    monkeypatch.setattr(native, "MIN_SLOTS_PER_PIECE", 64)
+    return lambda pieces: monkeypatch.setattr(native, "PIECES", pieces)
+
+
+def _inputs(system, state, lists):
+    p = state.particles
+    return (p.position, p.velocity, p.spin, state.springs.grain, lists, system, FRICTIONAL, DT)
+
+
+def _forces(args, update_spring):
+    # a new function each call: `PIECES` is read when the call is traced
+    return [np.asarray(a) for a in jax.jit(lambda *a: forces.grain_forces(
+        *a, update_spring))(*args)]
+
+
+def _vjp(args, cotangent):
+    _, back = jax.vjp(lambda *a: forces.grain_forces(*a, True), *args)
+    return [np.asarray(g) for g in jax.tree_util.tree_leaves(back(cotangent))
+            if g.dtype != jax.dtypes.float0]
+
+
+def _assert_close(got, want, atol_scale):
+    for a, b in zip(got, want, strict=True):
+        scale = float(np.max(np.abs(b), initial=0.0))
+        np.testing.assert_allclose(a, b, rtol=0, atol=atol_scale * scale)
+
+
+@pytest.mark.parametrize("update_spring", [True, False])
+@pytest.mark.parametrize("pieces", [2, 3, 7])
+def test_pieces_give_the_one_piece_forces(crowded, split_small, pieces, update_spring):
+    system, state, lists = crowded
+    args = _inputs(system, state, lists)
+    split_small(1)
+    one = _forces(args, update_spring)
+    split_small(pieces)
+    got, again = _forces(args, update_spring), _forces(args, update_spring)
+    for a, b in zip(got, again, strict=True):
+        assert np.array_equal(a, b)  # the same split, the same sums: bit for bit
+    assert np.array_equal(got[2], one[2])  # springs: per slot, no sum
+    # per-particle sums in another order: rounding of the largest term
+    _assert_close(got, one, 1e-14)
+    want = [np.asarray(a) for a in forces.jax_grain_forces(*args, update_spring)]
+    _assert_close(got, want, 1e-12)
+
+
+@pytest.mark.parametrize("pieces", [2, 5])
+def test_pieces_give_the_one_piece_vjp(crowded, split_small, pieces):
+    system, state, lists = crowded
+    args = _inputs(system, state, lists)
+    outputs = forces.jax_grain_forces(*args, True)
+    keys = jax.random.split(jax.random.key(7), len(outputs))
+    cotangent = tuple(jax.random.normal(k, o.shape, o.dtype) for k, o in zip(keys, outputs,
+                                                                            strict=True))
+    split_small(1)
+    one = _vjp(args, cotangent)
+    split_small(pieces)
+    got, again = _vjp(args, cotangent), _vjp(args, cotangent)
+    for a, b in zip(got, again, strict=True):
+        assert np.array_equal(a, b)
+    _assert_close(got, one, 1e-13)
+
+
+def test_pieces_under_vmap_match_a_loop(crowded, split_small):
+    system, state, lists = crowded
+    split_small(3)
+    p = state.particles
+    shifted = (p.position, p.position + 1e-6)
+
+    def call(position):
+        return forces.grain_forces(position, p.velocity, p.spin, state.springs.grain, lists,
+                                   system, FRICTIONAL, DT, True)
+
+    batched = jax.jit(jax.vmap(call))(np.stack(shifted))
+    for b, position in enumerate(shifted):
+        single = jax.jit(lambda x: call(x))(position)
+        for a, s in zip(batched, single, strict=True):
+            np.testing.assert_array_equal(np.asarray(a[b]), np.asarray(s))
+
+
+# One process per thread count (XLA sizes its pool once per process). The lattice of
+# `crowded_lattice`, split in 64-slot pieces at the least: the default split is one piece per
+# thread; the forces and torques after 300 steps and the 300-step states are printed as JSON.
+_CHILD = r"""
+import json, sys
+import numpy as np
+import jaxgran as jg
+getattr(jg, "setup", lambda: None)()
+sys.path.insert(0, sys.argv[1])
+import jax
+from helpers import crowded_lattice
+from jaxgran import forces, native
+native.MIN_SLOTS_PER_PIECE = 64
+params = jg.ContactParams(mu=0.5)
+system, state, lists = crowded_lattice(False, params, 2e-6, steps=300)
+p = state.particles
+args = (p.position, p.velocity, p.spin, state.springs.grain, lists, system, params, 2e-6)
+def force(pieces):
+    native.PIECES = pieces
+    out = jax.jit(lambda *a: forces.grain_forces(*a, True))(*args)
+    return np.concatenate([np.ravel(o) for o in out[:2]])
+default = force(None)
+print(json.dumps(dict(
+    position=np.asarray(p.position).tolist(), spin=np.asarray(p.spin).tolist(),
+    default_is=[int(k) for k in (1, 2) if np.array_equal(default, force(k))],
+    force=default.tolist())))
+"""
+
+
+def _child(threads: int) -> dict:
+    env = dict(os.environ, JAXGRAN_CPU_THREADS=str(threads), JAX_ENABLE_X64="1")
+    proc = subprocess.run([sys.executable, "-c", _CHILD, os.path.dirname(__file__)],
+                          env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_two_threads_split_in_two_and_repeat_bit_for_bit():
+    if not native.available():
+        pytest.skip("the native kernel is not in use here")
+    first, second, serial = _child(2), _child(2), _child(1)
+    assert 2 in first["default_is"]  # by default, one piece per thread
+    assert 1 in serial["default_is"]
+    for key in ("position", "spin", "force"):
+        assert first[key] == second[key], key  # deterministic across runs
+    # one thread and two agree to rounding (the sums' order), 300 steps on
+    np.testing.assert_allclose(first["position"], serial["position"], rtol=0, atol=1e-12)
