@@ -10,6 +10,10 @@
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
 
+The command makes the process's settings first (`jaxgran.setup()`: float64, and the CPU cores
+of `JAXGRAN_CPU_THREADS` / `JAXGRAN_CPU_LIST`), then, where neither chose the cores, one count
+by system size (`_choose_threads`).
+
 Every foreseeable fault of an input (a config, a LAMMPS data file, a checkpoint, a run or scan
 folder: `config.ConfigError`, `inputs.InputError`) ends the command with one line on stderr
 that names the file and the fault, and exit status 2, before anything is compiled or written
@@ -215,17 +219,19 @@ def pack(config: dict, args) -> int:
     from .packing.compression import PackingError
     from .io.lammps_data import write_data
     from .packing import make_packing
+    from .study.specs import packing_spec
 
     _writable(args.out, "--out")
     if args.picture:
         _writable(args.picture, "--picture")
     say = (lambda text: None) if args.quiet else (lambda text: print(text, flush=True))
+    spec = packing_spec(config)
     try:
-        atoms, record = make_packing(config, progress=say, use_store=not args.no_store)
+        atoms, record = make_packing(spec, progress=say, use_store=not args.no_store)
     except PackingError as err:
         print(f"jaxgran pack: {err}", file=sys.stderr)
         return 1
-    write_data(args.out, atoms, areal_density=config["grains"]["areal_density"])
+    write_data(args.out, atoms, areal_density=spec.areal_density)
     grains = int(np.sum(atoms.types <= 2) - np.sum(atoms.types == 2) // 2)
     source = "from the packing store" if record.get("from_store") else (
         f"made in {record['report']['wall_time_s']:.1f} s")
@@ -354,10 +360,23 @@ def main(argv=None) -> int:
     p.add_argument("--no-store", action="store_true",
                    help="neither read nor write the packing store")
     args = parser.parse_args(argv)
+    _setup_process(args.command)
     try:
         return _dispatch(args)
     except INPUT_ERRORS as err:
         refuse(args.command, err)
+
+
+def _setup_process(command: str) -> None:
+    """`jaxgran.setup()`: float64 and the environment's core settings, before anything is
+    computed (XLA sizes its thread pool at the first computation). A bad `JAXGRAN_CPU_THREADS`
+    or `JAXGRAN_CPU_LIST` is an input error: one line, exit status 2."""
+    from .process import setup
+
+    try:
+        setup()
+    except (ValueError, RuntimeError) as err:
+        refuse(command, err)
 
 
 def _plot(args) -> int:

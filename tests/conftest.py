@@ -1,9 +1,13 @@
 import jax
 import pytest
 
-import jaxgran  # noqa: F401  (importing jaxgran enables float64)
+import jaxgran
 from jaxgran.lammps_data import write_data
 from jaxgran.packing import random_insertion
+
+# the process settings a program makes once (float64, JAXGRAN_CPU_THREADS): importing jaxgran
+# no longer makes them (issue 17), so the tests do, as the `jaxgran` command does
+jaxgran.setup()
 
 
 @pytest.fixture(scope="session")

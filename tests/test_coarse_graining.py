@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from scipy.special import erfc, roots_legendre
 
-import jaxgran  # noqa: F401  (importing jaxgran enables float64)
+import jaxgran  # noqa: F401  (float64: tests/conftest.py calls jaxgran.setup())
 from jaxgran import coarse_graining as cg
 
 ROUND_OFF = 1e-12
@@ -421,3 +421,13 @@ def test_vmap_over_origins_and_positions_equals_a_loop():
                                     width=0.5, lx=6.0)
         for name in ("area_fraction", "momentum"):
             assert _relative_error(batched[name][b], one[name]) < 1e-14
+
+
+def test_the_field_grid_has_a_name_of_its_own_and_keeps_the_old_one():
+    # three grids used to be called Grid (issue 17): the fields' points, the homogeneity
+    # check's cells, the insertion's cell list
+    from jaxgran import homogeneity
+
+    assert cg.Grid is cg.PointGrid and isinstance(cg.grid(0.05, 0.01), cg.PointGrid)
+    assert homogeneity.Grid is homogeneity.ChannelCells
+    assert isinstance(homogeneity.channel_grid(0.2, 0.08), homogeneity.ChannelCells)

@@ -11,6 +11,7 @@ import textwrap
 PROGRAM = textwrap.dedent("""
     import jax, numpy as np
     import jaxgran as jg
+    jg.setup()
     print("cache:", jax.config.jax_compilation_cache_dir)
     atoms = jg.lattice_atoms(lx=0.1, h=0.05, speed=0.05, seed=1)
     system, state, _ = jg.from_atoms(atoms, intruder_velocity=0.1)

@@ -92,3 +92,50 @@ def test_a_spec_and_its_config_make_the_same_packing():
     np.testing.assert_array_equal(from_spec.types, from_dict.types)
     np.testing.assert_array_equal(from_spec.position, from_dict.position)
     np.testing.assert_array_equal(from_spec.diameter, from_dict.diameter)
+
+
+# --- the rest of the boundary: [run], [analysis], [contact] (study/specs.py) ---------------
+
+
+def test_run_settings_hold_the_run_table_and_no_defaults_of_their_own():
+    import dataclasses
+
+    from jaxgran.study.specs import RunSettings
+
+    config = cfg.load(overrides=["run.dt=1e-6", "run.checkpoint_every=200"])
+    run = RunSettings.from_config(config)
+    assert (run.dt, run.steps, run.checkpoint_every) == (1e-6, None, 200)
+    for field in dataclasses.fields(RunSettings):
+        assert getattr(run, field.name) == config["run"].get(field.name)
+        # one source for every default: the schema's
+        assert field.default is dataclasses.MISSING, field.name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        run.dt = 2e-6
+
+
+def test_run_settings_give_the_step_count_and_transient_of_before():
+    from jaxgran.study import experiment
+    from jaxgran.study.specs import RunSettings
+
+    config = cfg.load(overrides=["intruder.travel=0.3", "intruder.velocity=0.25"])
+    run = RunSettings.from_config(config)
+    assert run.step_count(0.25, 0.3) == experiment.step_count(config) == 600_000
+    fixed = cfg.load(overrides=["run.steps=30000"])
+    assert RunSettings.from_config(fixed).step_count(1.0, 1.0) == 30_000
+    steps = np.arange(0, 50_001, 100)
+    keep = run.after_transient(0.25, steps)
+    assert np.array_equal(keep, 0.25 * 2e-6 * steps.astype(float) >= 0.01)
+
+
+def test_the_analysis_spec_carries_pdf_bins_without_splitting_compiled_chunks():
+    from jaxgran.analysis import AnalysisSpec, FieldSpec
+    from jaxgran.study.specs import analysis_spec, field_spec
+
+    spec = analysis_spec(cfg.load(overrides=["analysis.pdf_bins=12"]))
+    assert spec.pdf_bins == 12
+    default = analysis_spec(cfg.defaults())
+    assert default == AnalysisSpec() and default.pdf_bins == AnalysisSpec().pdf_bins
+    # pdf_bins shapes only the reduction: same hash, same compiled observer, same batch
+    assert spec == default and hash(spec) == hash(default)
+    assert field_spec(cfg.defaults()) == FieldSpec(width=0.01, spacing=0.005)
+    assert field_spec(cfg.load(overrides=["analysis.fields_every=0"])) is None

@@ -98,7 +98,9 @@ def test_plot_of_a_scan_folder_makes_the_scan_figures(scanned):
 def test_sharded_over_two_host_devices_equals_unsharded(packing_file, tmp_path):
     script = textwrap.dedent(f"""
         import jax, numpy as np
+        import jaxgran
         from jaxgran import config as cfg, experiment, sweeps
+        jaxgran.setup()
         assert len(jax.devices()) == 2, jax.devices()
         config = cfg.load(overrides={SMALL + SCAN + [f'packing.file="{packing_file}"']!r})
         out = {{}}

@@ -11,8 +11,8 @@ from jaxgran import threads
 
 def _import_jaxgran(value):
     env = dict(os.environ, JAXGRAN_CPU_THREADS=value)
-    code = ("import os, jaxgran, jax.numpy as jnp; jnp.ones(2).block_until_ready(); "
-            "print(len(os.sched_getaffinity(0)))")
+    code = ("import os, jaxgran, jax.numpy as jnp; jaxgran.setup(); "
+            "jnp.ones(2).block_until_ready(); print(len(os.sched_getaffinity(0)))")
     return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                           text=True, timeout=120)
 
@@ -51,8 +51,8 @@ def test_runs_started_side_by_side_get_different_cores(tmp_path):
     """Two processes with JAXGRAN_CPU_THREADS=1 at once: each claims a core of its own (they
     used to land both on the first)."""
     env = dict(os.environ, JAXGRAN_CPU_THREADS="1", JAXGRAN_CACHE_DIR=str(tmp_path))
-    code = ("import os, sys, time, jaxgran; print(sorted(os.sched_getaffinity(0)), "
-            "flush=True); time.sleep(float(sys.argv[1]))")
+    code = ("import os, sys, time, jaxgran; jaxgran.setup(); "
+            "print(sorted(os.sched_getaffinity(0)), flush=True); time.sleep(float(sys.argv[1]))")
     first = subprocess.Popen([sys.executable, "-c", code, "20"], env=env,
                              stdout=subprocess.PIPE, text=True)
     first_cores = first.stdout.readline().strip()
@@ -75,7 +75,7 @@ def test_the_thread_count_follows_the_system_size_unless_the_user_chose(tmp_path
     environment = {k: v for k, v in os.environ.items()
                    if k not in ("JAXGRAN_CPU_THREADS", "JAXGRAN_CPU_LIST")}
     environment.update(env, JAXGRAN_CACHE_DIR=str(tmp_path))
-    code = ("import os, jaxgran; from jaxgran.process import threads; "
+    code = ("import os, jaxgran; from jaxgran.process import threads; jaxgran.setup(); "
             f"print(threads.choose_for({atoms})); print(len(os.sched_getaffinity(0)))")
     proc = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True,
                           text=True, timeout=120)

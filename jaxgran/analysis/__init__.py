@@ -43,9 +43,8 @@ from ..core.observables import largest_overlap
 from .stress import pressure_like, stress_from_virial, virial_from_contacts
 from .stress_profile import decline_slope, profile_centres, strip_profile
 
-__all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "field_spec",
-           "force_network", "frame_fields", "observer", "reduce_samples", "sample_analyses",
-           "spec", "summary_keys"]
+__all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "force_network",
+           "frame_fields", "observer", "reduce_samples", "sample_analyses", "summary_keys"]
 
 #: per-sample keys of the analyses (beyond `timeseries.csv`'s columns), kept in `samples.npz`
 SAMPLE_KEYS = ("step", "intruder_stress", "profile_sum", "profile_count", "grain_stress_mean",
@@ -55,39 +54,30 @@ SAMPLE_KEYS = ("step", "intruder_stress", "profile_sum", "profile_count", "grain
 
 @dataclasses.dataclass(frozen=True)
 class AnalysisSpec:
-    """The static knobs of the per-sample analyses (hashable: one compiled chunk per spec)."""
+    """The knobs of the per-sample analyses (hashable: one compiled chunk per spec) and of
+    their reduction. The study layer makes one from a config (`study.specs.analysis_spec`);
+    the config's defaults are these (`study/config.py` reads them from here).
+
+    `pdf_bins` only shapes the host-side reduction (`reduce_samples`), never the compiled
+    sampling: it is left out of equality and hashing, so specs that differ in it share their
+    compiled chunks and a scan's batch.
+    """
 
     angle_bin: float = 10.0  # deg
     profile_bin: float = 0.01  # m
     profile_bins: int = 15
+    pdf_bins: int = dataclasses.field(default=40, compare=False)  # the stress PDF's bins
 
 
 @dataclasses.dataclass(frozen=True)
 class FieldSpec:
-    """The coarse-graining grid and kernel (hashable)."""
+    """The coarse-graining grid and kernel (hashable). The study layer makes one from a config
+    (`study.specs.field_spec`); `radius` and `cutoff` are the config's defaults."""
 
     radius: float = 0.15  # m, the disk around the intruder
     spacing: float = 0.005  # m
     width: float = 0.01  # m, w
     cutoff: float = 3.0  # in units of w
-
-
-def spec(config: dict) -> AnalysisSpec:
-    """The `AnalysisSpec` of a resolved config's `[analysis]` table."""
-    a = config["analysis"]
-    profile_bin = a.get("profile_bin") or config["grains"]["disk_diameter"]
-    return AnalysisSpec(angle_bin=float(a["angle_bin"]), profile_bin=float(profile_bin),
-                        profile_bins=max(1, math.ceil(a["profile_length"] / profile_bin - 1e-9)))
-
-
-def field_spec(config: dict) -> FieldSpec | None:
-    """The `FieldSpec` of a config, or None when `analysis.fields_every` is 0."""
-    a = config["analysis"]
-    if not a["fields_every"]:
-        return None
-    width = a.get("cg_width") or config["grains"]["disk_diameter"]
-    return FieldSpec(radius=float(a["cg_radius"]), spacing=float(a.get("cg_spacing") or width / 2),
-                     width=float(width), cutoff=float(a["cg_cutoff"]))
 
 
 def _direction(velocity):
@@ -183,14 +173,14 @@ def _near(position, origin, system, reach):
     return (jnp.abs(d[:, 0]) <= reach) & (jnp.abs(d[:, 1]) <= reach)
 
 
-def _reaches(grid: cg.Grid, fields: FieldSpec, max_branch: float) -> float:
+def _reaches(grid: cg.PointGrid, fields: FieldSpec, max_branch: float) -> float:
     """How far from the origin a particle or a contact's first centre can be and still
     reach a grid point."""
     return grid.half_count * grid.spacing + fields.cutoff * fields.width + max_branch
 
 
 @functools.partial(jax.jit, static_argnames=("fields", "grid", "max_branch"))
-def _near_counts(state, system, lists, origin, fields: FieldSpec, grid: cg.Grid,
+def _near_counts(state, system, lists, origin, fields: FieldSpec, grid: cg.PointGrid,
                  max_branch: float):
     """How many particles and grain-pair candidates can reach the grid (host sizes the
     selection with these)."""
@@ -213,7 +203,7 @@ def _select(mask, capacity: int):
 
 @functools.partial(jax.jit, static_argnames=("fields", "grid", "max_grain_branch",
                                              "max_intruder_branch", "n_particles", "n_pairs"))
-def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, grid: cg.Grid,
+def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, grid: cg.PointGrid,
                   max_grain_branch: float, max_intruder_branch: float, n_particles: int,
                   n_pairs: int):
     c = sampled_contacts(state, system, lists, params, dt)
@@ -249,7 +239,7 @@ def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, g
                 missed=(jnp.sum(near & grain) > n_particles) | (jnp.sum(near_pair) > n_pairs))
 
 
-def _capacities(system, fields: FieldSpec, grid: cg.Grid, reach: float,
+def _capacities(system, fields: FieldSpec, grid: cg.PointGrid, reach: float,
                 n_pair_slots: int) -> tuple[int, int]:
     """Selection sizes that hold every particle and touching pair that can reach the grid,
     from geometry alone, so that they are the same at every frame of a run (one
@@ -412,11 +402,13 @@ def _stress_pdf(stress, bins: int):
     return np.histogram(loaded, bins=edges, density=True)
 
 
-def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 40) -> dict:
+def reduce_samples(samples: dict, keep, analysis: AnalysisSpec,
+                   pdf_bins: int | None = None) -> dict:
     """The time-averaged analyses of a run's samples (host side).
 
     **Arguments:** `samples` (arrays with a leading sample axis, keys `SAMPLE_KEYS`), `keep`
-    `[S]` bool (after the transient), `analysis`, `pdf_bins`.
+    `[S]` bool (after the transient), `analysis`, `pdf_bins` (default `analysis.pdf_bins`;
+    kept for callers that passed it separately).
 
     **Returns:** a JSON-ready dict: `profile` (distance, sigma, count, system mean and the
     fit), `sigma_s`, `sigma_s_err`, `angular` (bin centres, `N_ctheta`, `P_theta`),
@@ -435,7 +427,7 @@ def reduce_samples(samples: dict, keep, analysis: AnalysisSpec, pdf_bins: int = 
     fit = decline_slope(centres, profile, system_mean)
     _, theta = angle_bins(analysis.angle_bin)
     stress = np.asarray(samples["intruder_stress"])[keep]
-    density, edges = _stress_pdf(stress, pdf_bins)
+    density, edges = _stress_pdf(stress, analysis.pdf_bins if pdf_bins is None else pdf_bins)
     types = {k: float(np.mean(samples[k][keep])) if n else float("nan")
              for k in ("contacts_a", "contacts_b", "intruder_a", "intruder_b")}
     return dict(

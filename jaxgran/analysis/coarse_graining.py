@@ -53,6 +53,7 @@ from jax.scipy.special import erfc
 
 __all__ = [
     "Grid",
+    "PointGrid",
     "density_fields",
     "density_fields_jit",
     "grid",
@@ -75,10 +76,11 @@ _DEGENERATE = 1e-12
 
 
 @dataclasses.dataclass(frozen=True)
-class Grid:
+class PointGrid:
     """Square grid of points in the intruder's frame: offsets `(ix h, iy h)`, `ix, iy` in
-    `-half_count..half_count`. Hashable (floats and ints only), so it can be a static argument
-    of `jax.jit`; the arrays are built by properties.
+    `-half_count..half_count` (named apart from the homogeneity check's cells,
+    `homogeneity.ChannelCells`; `Grid` is its earlier name, kept). Hashable (floats and ints
+    only), so it can be a static argument of `jax.jit`; the arrays are built by properties.
 
     Array layout: `[m, n]` = `[y, x]`, i.e. `field[iy, ix]` is the point at
     `origin + (offsets_x[ix], offsets_y[iy])`.
@@ -117,20 +119,24 @@ class Grid:
         return jnp.asarray(origin)[..., None, None, :] + jnp.stack([ox, oy], axis=-1)
 
 
-def grid(radius: float, spacing: float) -> Grid:
+#: the earlier name of `PointGrid`
+Grid = PointGrid
+
+
+def grid(radius: float, spacing: float) -> PointGrid:
     """The grid of points within a square of half-width `ceil(radius / spacing) spacing`.
 
     **Arguments:**
-    - `radius`: radius of the field's disk (`Grid.inside`), e.g. 0.15 m.
+    - `radius`: radius of the field's disk (`PointGrid.inside`), e.g. 0.15 m.
     - `spacing`: grid spacing `h`.
 
-    **Returns:** a `Grid` of `(2 n + 1)^2` points, `n = ceil(radius / spacing)`.
+    **Returns:** a `PointGrid` of `(2 n + 1)^2` points, `n = ceil(radius / spacing)`.
     """
     if not (radius > 0 and spacing > 0):
         raise ValueError(f"radius and spacing must be positive, got {radius}, {spacing}")
     # the slack keeps 0.15 / 0.01 = 15.000000000000002 from adding a ring of points
     half_count = int(math.ceil(radius / spacing * (1.0 - 1e-12)))
-    return Grid(radius=float(radius), spacing=float(spacing), half_count=half_count)
+    return PointGrid(radius=float(radius), spacing=float(spacing), half_count=half_count)
 
 
 def _normalization(width, cutoff):
@@ -268,7 +274,7 @@ def _with_images(centre, shifts):
     return moved.reshape(-1, 2)
 
 
-def _stencil(grid: Grid, centre, half_width: int):
+def _stencil(grid: PointGrid, centre, half_width: int):
     """The `(2 half_width + 1)^2` grid points around each centre's nearest grid point.
 
     **Arguments:** `centre` `[P, 2]` offsets from the origin; `half_width` static.
@@ -286,7 +292,7 @@ def _stencil(grid: Grid, centre, half_width: int):
     limit = grid.half_count + half_width + 1
     nearest = jnp.clip(jnp.round(centre / grid.spacing), -limit, limit).astype(jnp.int32)
     index = nearest[:, None, :] + steps_xy[None, :, :]  # [P, S, 2], from the grid's centre
-    # the same float as Grid.offsets_*: integer times spacing
+    # the same float as PointGrid.offsets_*: integer times spacing
     offset = index.astype(centre.dtype) * grid.spacing
     column = index[..., 0] + grid.half_count
     row = index[..., 1] + grid.half_count
@@ -296,7 +302,7 @@ def _stencil(grid: Grid, centre, half_width: int):
     return flat, offset
 
 
-def _scatter(grid: Grid, flat, values):
+def _scatter(grid: PointGrid, flat, values):
     """Sum `values` `[P, S, C]` into the grid at `flat` `[P, S]`: `[m, n, C]`."""
     m, n = grid.shape
     channels = values.shape[-1]
@@ -305,7 +311,7 @@ def _scatter(grid: Grid, flat, values):
     return total.reshape(m, n, channels)
 
 
-def density_fields(grid: Grid, origin, position, radius, velocity, width, cutoff=3.0, lx=None,
+def density_fields(grid: PointGrid, origin, position, radius, velocity, width, cutoff=3.0, lx=None,
                    mask=None) -> dict:
     """Coarse-grained area fraction and momentum-like density on `grid` around `origin`.
 
@@ -352,7 +358,7 @@ def density_fields(grid: Grid, origin, position, radius, velocity, width, cutoff
     return dict(area_fraction=fields[..., 0], momentum=fields[..., 1:])
 
 
-def stress_field(grid: Grid, origin, x_i, branch, force, width, cutoff=3.0, lx=None, mask=None,
+def stress_field(grid: PointGrid, origin, x_i, branch, force, width, cutoff=3.0, lx=None, mask=None,
                  max_branch=None) -> dict:
     """Coarse-grained contact stress tensor (line-integral form) on `grid` around `origin`.
 

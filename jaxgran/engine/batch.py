@@ -43,6 +43,7 @@ from ..core.integrate import evaluate_forces, run_chunk
 from .chunks import ChunkPolicy, Next, outrun_message
 from .simulation import SimulationError, default_skin
 from ..core.state import State, System, replace
+from ..process.precision import check_float64
 
 __all__ = ["MemberResult", "batch_devices", "simulate_batch", "stack", "unstack"]
 
@@ -255,8 +256,10 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
     - `devices`: split the batch axis over these devices (default: all JAX sees). The batch
       is padded with copies of a member to a multiple of their number.
 
-    **Returns:** one `MemberResult` per member, in order.
+    **Returns:** one `MemberResult` per member, in order. **Raises:** `PrecisionError` for
+    states that are not float64 (`jaxgran.setup()`).
     """
+    check_float64(states.particles.position, "simulate_batch")
     n_steps = np.asarray(n_steps, dtype=np.int64)
     size = int(states.step.shape[0])
     if n_steps.shape != (size,):

@@ -49,6 +49,7 @@ from ..core.integrate import evaluate_forces, step
 from ..core.intruder import drag as drag_of
 from ..core.neighbors import max_displacement_sq
 from ..core.state import State, System, replace
+from ..process.precision import check_float64
 
 __all__ = ["PARAMETERS", "apply_parameters", "check_lists", "drag_gradient",
            "parameter_values", "window_mean_drag", "window_series"]
@@ -165,6 +166,7 @@ def window_mean_drag(theta: dict, state: State, system: System, lists, params: C
 
     **Returns:** `(mean_drag, (largest_displacement_sq, overflow, final_state))`.
     """
+    check_float64(state.particles.position, "window_mean_drag")
     n = n_chunks * chunk_samples
     mask = jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float64)
     return _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
@@ -194,6 +196,7 @@ def drag_gradient(state: State, system: System, lists, params: ContactParams, dt
     when the window's lists were not valid throughout (a particle moved more than `skin/2`
     from a chunk's lists, or a rebuild overflowed): shorten `chunk_samples` or widen `skin`.
     """
+    check_float64(state.particles.position, "drag_gradient")
     unknown = [name for name in wrt if name not in PARAMETERS]
     if unknown:
         raise ValueError(f"cannot differentiate with respect to {unknown}; the parameters are "
@@ -252,6 +255,7 @@ def window_series(theta: dict, state: State, system: System, lists, params: Cont
     **Returns:** `(forces [n_windows * n_chunks * chunk_samples, 2], (largest_displacement_sq,
     overflow, final_state))`: sample k is the force after `(k + 1) * sample_every` steps.
     """
+    check_float64(state.particles.position, "window_series")
     return _series(theta, state, system, lists, params, dt, int(n_windows), int(n_chunks),
                    int(chunk_samples), int(sample_every), float(skin),
                    tuple(sorted(base.items())))

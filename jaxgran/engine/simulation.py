@@ -24,6 +24,7 @@ from ..core import neighbors as nl
 from ..core.contact import ContactParams
 from ..core.integrate import evaluate_forces, run_chunk
 from ..core.state import State, System, replace
+from ..process.precision import check_float64
 # `after_outrun`, `may_outrun` and `outrun_message` live in `chunks` with the rest of the
 # chunk loop's policy; they stay importable from here
 from .chunks import (ChunkPolicy, Next, after_outrun, may_outrun,  # noqa: F401
@@ -148,7 +149,9 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
 
     **Returns:** `(state, lists, samples, info)`: `samples` a dict of numpy arrays
     `[n_steps // sample_every]` (`step`, `t`, `x_intruder`, `drag`, `n_contacts`, ...).
+    **Raises:** `PrecisionError` for a state that is not float64 (`jaxgran.setup()`).
     """
+    check_float64(state.particles.position, "simulate")
     if n_steps % sample_every:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of sample_every "
                          f"({sample_every})")

@@ -12,6 +12,7 @@ import numpy as np
 from ..core import bodies as rigid
 from .lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
 from ..core.state import Bodies, Intruder, Particles, Springs, State, System
+from ..process.precision import require_x64
 
 WALL_DIAMETER = 0.01
 
@@ -43,8 +44,10 @@ def from_atoms(atoms: AtomData, areal_density: float = 20.0, inertia: str = "dis
     - `periodic_y`: wrap y too (test boxes without walls).
 
     **Returns:** `(system, state, layout)`. The state's forces and springs are zero: the first
-    call of `simulation.simulate` evaluates the initial forces.
+    call of `simulation.simulate` evaluates the initial forces. **Raises:** `PrecisionError`
+    while JAX is in float32 mode (`jaxgran.setup()` first).
     """
+    require_x64("from_atoms")
     if inertia not in rigid.INERTIA_PREFACTOR:
         raise ValueError(f"grains.inertia must be 'disk' or 'sphere', got {inertia!r}")
     prefactor = rigid.INERTIA_PREFACTOR[inertia]

@@ -41,8 +41,10 @@ def grain_area_fraction(atoms: AtomData, h: float) -> float:
     return float(grains / (lx * (2 * h - WALL_DIAMETER) - intruder))
 
 
-class _Grid:
-    """Placed disks (all of radius <= cell / 2) binned in square cells."""
+class _PlacedDisks:
+    """Placed disks (all of radius <= cell / 2) binned in square cells: the cell list that
+    random insertion tests each candidate against (not the homogeneity check's
+    `homogeneity.ChannelCells`, nor the fields' `coarse_graining.PointGrid`)."""
 
     def __init__(self, lx, y_low, height, cell, size, capacity=8):
         self.lx, self.y_low = lx, y_low
@@ -154,7 +156,7 @@ def random_insertion(lx: float, h: float, phi: float, dumbbell_fraction: float =
     d_max = max(disk_diameter, lobe_diameter, WALL_DIAMETER) * (1 + polydispersity)
     n_wall = int(round(lx / WALL_DIAMETER))
     size = 2 * len(kinds) + 2 * n_wall
-    grid = _Grid(lx, -h, 2 * h, cell=d_max, size=size)
+    grid = _PlacedDisks(lx, -h, 2 * h, cell=d_max, size=size)
     # the walls are placed disks too; the intruder (larger than a cell) is tested apart
     wx = -0.5 * lx + (np.arange(n_wall) + 0.5) * lx / n_wall
     for y in (-h, h):

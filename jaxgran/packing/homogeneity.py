@@ -73,8 +73,10 @@ def disk_rectangle_area(cx, cy, r, x1, x2, y1, y2):
 
 
 @dataclasses.dataclass(frozen=True)
-class Grid:
-    """Cells tiling the channel `[-lx/2, lx/2] x [-g, g]`, `g = h - w/2`."""
+class ChannelCells:
+    """Cells tiling the channel `[-lx/2, lx/2] x [-g, g]`, `g = h - w/2`, whose covered area
+    the check measures (named apart from the coarse-grained fields' grid of points,
+    `coarse_graining.PointGrid`; `Grid` is its earlier name, kept)."""
 
     lx: float
     half_gap: float
@@ -96,13 +98,17 @@ class Grid:
         return -self.half_gap + self.dy * np.arange(self.ny + 1)
 
 
-def channel_grid(lx: float, h: float, cell: float = 0.01) -> Grid:
+#: the earlier name of `ChannelCells`
+Grid = ChannelCells
+
+
+def channel_grid(lx: float, h: float, cell: float = 0.01) -> ChannelCells:
     g = h - 0.5 * WALL_DIAMETER
-    return Grid(lx=float(lx), half_gap=float(g), nx=max(1, round(lx / cell)),
+    return ChannelCells(lx=float(lx), half_gap=float(g), nx=max(1, round(lx / cell)),
                 ny=max(1, round(2 * g / cell)))
 
 
-def _covered_area(x, y, r, grid: Grid, out):
+def _covered_area(x, y, r, grid: ChannelCells, out):
     """Add the area of disks `(x, y, r)` `[M]` to `out` `[ny, nx]` cell by cell."""
     dx, dy = grid.dx, grid.dy
     x = np.mod(x + 0.5 * grid.lx, grid.lx)  # 0 <= x < lx in grid coordinates

@@ -17,7 +17,12 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:  # compression imports JAX; importing the spec should stay cheap
     from .compression import Protocol
 
-#: the `[packing]` keys that are `Protocol` fields (its `relax_chunk` is not a config key)
+#: the `[packing]` keys that are `Protocol` fields. `Protocol.relax_chunk` (steps between two
+#: kinetic-energy checks while relaxing) is deliberately not one: relaxation stops at the first
+#: check below the threshold, so the chunk decides the packing, and as a key it would have to
+#: enter the store key (`key_parameters`), whose layout must not change (a changed layout
+#: orphans every stored packing). It stays at `Protocol`'s default, its one source; Python
+#: callers of `compression.compress` may still pass another `Protocol`.
 PROTOCOL_KEYS = ("strain_rate", "mu", "viscous", "ke_per_grain", "overlap_limit",
                  "stage_ke_per_grain", "stage_steps", "max_steps", "dt")
 

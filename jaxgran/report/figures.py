@@ -24,6 +24,7 @@ angular distributions overlaid (`scan_profiles.png`, `scan_stress_pdf.png`,
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -32,7 +33,45 @@ import numpy as np
 
 from ..io import atomic
 
-__all__ = ["draw_fit", "run_figures", "scan_figures"]
+__all__ = ["RunView", "draw_fit", "run_figures", "scan_figures"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RunView:
+    """What a run's figures show of its config: the values of their titles, and the travel
+    axis (`dt`, `transient`). The study layer makes one (`study.specs.run_view`); the figures
+    read nothing else of the config.
+
+    Fields: `velocity` (m/s), `phi`, `mu`, `dumbbell_fraction`, `intruder_diameter` (m),
+    `dt` (s), `transient` (m of travel).
+    """
+
+    velocity: float
+    phi: float
+    mu: float
+    dumbbell_fraction: float
+    intruder_diameter: float
+    dt: float
+    transient: float
+
+    @classmethod
+    def from_config(cls, config: dict) -> RunView:
+        """The view of a resolved config dict: the report layer's one reader of a config,
+        for callers of `run_figures` that pass the dict (or no view: the folder's
+        `config.toml`).
+
+        **Returns:** the `RunView`."""
+        return cls(velocity=config["intruder"]["velocity"], phi=config["system"]["phi"],
+                   mu=config["contact"]["mu"],
+                   dumbbell_fraction=config["system"]["dumbbell_fraction"],
+                   intruder_diameter=config["intruder"]["diameter"], dt=config["run"]["dt"],
+                   transient=config["run"]["transient"])
+
+    @property
+    def title(self) -> str:
+        """One line of the run's values, for the figures' titles."""
+        return (f"V = {self.velocity:g} m/s, phi = {self.phi:g}, mu = {self.mu:g}, "
+                f"dumbbells {self.dumbbell_fraction:g}, D = {self.intruder_diameter:g} m")
 
 
 def subplots(*args, **kwargs):
@@ -114,14 +153,8 @@ def draw_angular(axes, reduced: dict, label: str | None = None):
             ax.axvline(edge, color="0.8", lw=0.8)
 
 
-def _title(config: dict) -> str:
-    return (f"V = {config['intruder']['velocity']:g} m/s, phi = {config['system']['phi']:g}, "
-            f"mu = {config['contact']['mu']:g}, dumbbells {config['system']['dumbbell_fraction']:g}"
-            f", D = {config['intruder']['diameter']:g} m")
-
-
-def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
-    title = _title(config)
+def _run_stats(folder: Path, view: RunView, reduced: dict) -> list[Path]:
+    title = view.title
     out = []
     fig, ax = subplots(figsize=(5.5, 4))
     draw_profile(ax, reduced)
@@ -145,15 +178,15 @@ def _run_stats(folder: Path, config: dict, reduced: dict) -> list[Path]:
     return out
 
 
-def _contact_types(folder: Path, config: dict, samples: dict) -> Path:
-    travel = config["intruder"]["velocity"] * config["run"]["dt"] * samples["step"]
+def _contact_types(folder: Path, view: RunView, samples: dict) -> Path:
+    travel = view.velocity * view.dt * samples["step"]
     fig, ax = subplots(figsize=(6, 3.5))
     ax.plot(travel, samples["contacts_a"], lw=0.8, label="a: both lobes on one partner")
     ax.plot(travel, samples["contacts_b"], lw=0.8, label="b: one lobe")
-    ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
+    ax.axvline(view.transient, color="0.6", ls="--", lw=0.8)
     ax.set_xlabel("intruder travel (m)")
     ax.set_ylabel("dumbbell contacts")
-    ax.set_title(_title(config), fontsize=8)
+    ax.set_title(view.title, fontsize=8)
     ax.legend(fontsize=7)
     return _save(fig, folder / "contact_types.png")
 
@@ -178,18 +211,18 @@ def draw_field(ax, fields: dict, name: str, label: str, cmap="viridis", intruder
     ax.figure.colorbar(image, ax=ax, shrink=0.85)
 
 
-def _fields(folder: Path, config: dict) -> Path:
+def _fields(folder: Path, view: RunView) -> Path:
     with np.load(folder / "fields.npz") as z:
         fields = {k: z[k] for k in z.files}
     fig, axes = subplots(2, 2, figsize=(9, 8))
-    radius = 0.5 * config["intruder"]["diameter"]
+    radius = 0.5 * view.intruder_diameter
     for ax, (name, label, cmap) in zip(axes.flat, (
             ("pressure", "pressure P (N/m)", "inferno"),
             ("velocity", "speed |v| (m/s)", "viridis"),
             ("shear", "|sigma_xy| (N/m)", "magma"),
             ("area_fraction", "area fraction phi", "cividis")), strict=True):
         draw_field(ax, fields, name, label, cmap, radius)
-    fig.suptitle(f"{_title(config)}; {int(fields['frames'])} frames", fontsize=9)
+    fig.suptitle(f"{view.title}; {int(fields['frames'])} frames", fontsize=9)
     return _save(fig, folder / "fields.png")
 
 
@@ -217,45 +250,48 @@ def draw_force_chains(ax, atoms, network: dict, width: float = 3.0, window=None)
     return ax
 
 
-def _force_chains(folder: Path, config: dict) -> Path:
+def _force_chains(folder: Path, view: RunView) -> Path:
     from ..io.lammps_data import read_data
 
     atoms = read_data(folder / "final.data")
     with np.load(folder / "snapshot.npz") as z:
         network = {k: z[k] for k in z.files}
     fig, ax = subplots(figsize=(7, 6))
-    half = max(4 * config["intruder"]["diameter"], 0.05)
+    half = max(4 * view.intruder_diameter, 0.05)
     draw_force_chains(ax, atoms, network, window=half)
-    ax.set_title(f"{_title(config)}\nstep {int(network['step'])}: line width ~ normal force "
+    ax.set_title(f"{view.title}\nstep {int(network['step'])}: line width ~ normal force "
                  f"(largest {float(np.max(network['normal'], initial=0)):.3g} N)", fontsize=8)
     return _save(fig, folder / "force_chains.png")
 
 
-def run_figures(folder: str | Path, config: dict | None = None) -> list[Path]:
+def run_figures(folder: str | Path, view: RunView | dict | None = None) -> list[Path]:
     """Every figure a run folder's files allow (see the module docstring).
 
-    **Arguments:** the run `folder`; its resolved `config` (the study layer passes it, with
-    the defaults of keys an older `config.toml` lacks; default: the folder's `config.toml` as
-    it is).
+    **Arguments:** the run `folder`; its `view` (`RunView`: the study layer passes one made
+    from the resolved config, with the defaults of keys an older `config.toml` lacks). A
+    resolved config dict is taken too (`RunView.from_config`); default: the folder's
+    `config.toml` as it is.
 
     **Returns:** the files written."""
     import tomllib
 
     folder = Path(folder)
-    if config is None:
-        config = tomllib.loads((folder / "config.toml").read_text())
+    if view is None:
+        view = tomllib.loads((folder / "config.toml").read_text())
+    if isinstance(view, dict):
+        view = RunView.from_config(view)
     written = []
     if (folder / "analysis.json").exists():
         reduced = json.loads((folder / "analysis.json").read_text())
-        written += _run_stats(folder, config, reduced)
+        written += _run_stats(folder, view, reduced)
     if (folder / "samples.npz").exists():
         with np.load(folder / "samples.npz") as z:
             samples = {k: z[k] for k in z.files}
-        written.append(_contact_types(folder, config, samples))
+        written.append(_contact_types(folder, view, samples))
     if (folder / "fields.npz").exists():
-        written.append(_fields(folder, config))
+        written.append(_fields(folder, view))
     if (folder / "snapshot.npz").exists() and (folder / "final.data").exists():
-        written.append(_force_chains(folder, config))
+        written.append(_force_chains(folder, view))
     return written
 
 

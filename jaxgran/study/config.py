@@ -6,6 +6,11 @@ A config is plain data: `{table: {key: value}}` with every key present (defaults
 overrides, and checks every key: unknown tables or keys, wrong types and values out of range
 raise `ConfigError` naming the key and what is allowed, before anything is computed.
 
+The dict stops at the study layer: `specs.py` turns a resolved config into the dataclasses
+the library takes (`ContactParams`, `PackingSpec`, `AnalysisSpec`, `FieldSpec`, `RunSettings`,
+`RunView`). Each key's default is given once, here, taken from the library's dataclass where
+it has one.
+
 Values given with `--set` are read as TOML values (`0.5`, `[0.01, 0.1]`, `true`, `"disk"`);
 anything that is not valid TOML is taken as a string.
 """
@@ -23,6 +28,7 @@ from typing import Any
 
 import tomli_w
 
+from ..analysis import AnalysisSpec, FieldSpec
 from ..core.contact import ContactParams
 from ..io import atomic
 from ..packing.compression import Protocol
@@ -84,9 +90,13 @@ def _i(default, low=None, high=None, doc="", **kw):
 #: 0.8 this
 #: box jams (a plug spans intruder and walls and the run stops on the overlap guard), at 0.7
 #: the intruder is mostly free.
-# one source for every default: the contact law's and the packing protocol's own dataclasses
+# one source for every default: the library's own dataclasses where it has one (the contact
+# law, the packing protocol, the analyses); the `[run]` table's dataclass
+# (`specs.RunSettings`) has none, so its defaults are the schema's
 _CONTACT = ContactParams()
 _PROTOCOL = Protocol()
+_ANALYSIS = AnalysisSpec()
+_FIELDS = FieldSpec()
 
 SCHEMA: dict[str, dict[str, Key]] = {
     "system": {
@@ -165,22 +175,22 @@ SCHEMA: dict[str, dict[str, Key]] = {
                                     "or $JAXGRAN_PACKING_STORE; 'none' disables it)"),
     },
     "analysis": {
-        # the observables of docs/observables.md beyond drag and N_c; see analysis.py. Unset
-        # lengths follow the
-        # mean disk diameter d (grains.disk_diameter), as the paper's w = d.
-        "angle_bin": _f(10.0, 0.0, 180.0, low_open=True,
+        # the observables of docs/observables.md beyond drag and N_c (jaxgran/analysis/;
+        # `specs.analysis_spec`, `specs.field_spec`). Unset lengths follow the mean disk
+        # diameter d (grains.disk_diameter), as the paper's w = d.
+        "angle_bin": _f(_ANALYSIS.angle_bin, 0.0, 180.0, low_open=True,
                         doc="angular bin of N_ctheta and P_theta (deg, dividing 360)"),
         "profile_bin": _f(None, 0.0, None, low_open=True, optional=True,
                           doc="distance bin of the stress profile ahead (m; default d)"),
         "profile_length": _f(0.15, 0.0, None, low_open=True,
                              doc="how far ahead of the intruder's surface the profile goes (m)"),
-        "pdf_bins": _i(40, 2, 10_000, doc="bins of the intruder's stress PDF"),
+        "pdf_bins": _i(_ANALYSIS.pdf_bins, 2, 10_000, doc="bins of the intruder's stress PDF"),
         "fields_every": _i(2000, 0, None,
                            doc="steps between frames of the coarse-grained fields (0: none)"),
         "cg_width": _f(None, 0.0, None, low_open=True, optional=True,
                        doc="width w of the Gaussian coarse-graining kernel (m; default d)"),
-        "cg_cutoff": _f(3.0, 1.0, 10.0, doc="kernel cut-off, in units of cg_width"),
-        "cg_radius": _f(0.15, 0.0, None, low_open=True,
+        "cg_cutoff": _f(_FIELDS.cutoff, 1.0, 10.0, doc="kernel cut-off, in units of cg_width"),
+        "cg_radius": _f(_FIELDS.radius, 0.0, None, low_open=True,
                         doc="radius of the field's disk around the intruder (m)"),
         "cg_spacing": _f(None, 0.0, None, low_open=True, optional=True,
                          doc="grid spacing of the fields (m; default cg_width / 2)"),

@@ -64,6 +64,8 @@ from . import config as cfg
 from .. import analysis as analysis_mod
 from ..core.contact import ContactParams
 from .inputs import config_fingerprint
+from .specs import RunSettings, analysis_spec, field_spec, run_view
+from .specs import contact_params as _contact_params
 from ..io.lammps_data import write_data
 from ..engine.simulation import SimulationError, simulate
 from ..core.state import State, System, replace  # noqa: F401  (experiment.replace: used by callers)
@@ -80,9 +82,8 @@ FIGURES = ("stress_profile.png", "stress_pdf.png", "angular.png", "contact_types
 
 
 def contact_params(config: dict) -> ContactParams:
-    c = config["contact"]
-    return ContactParams(kn=c["kn"], kt=c["kt"], gamma_n=c["gamma_n"], gamma_t=c["gamma_t"],
-                         mu=c["mu"])
+    """The `ContactParams` of a config (`specs.contact_params`; kept here for its callers)."""
+    return _contact_params(config)
 
 
 def velocity_of(config: dict) -> float:
@@ -97,13 +98,11 @@ def velocity_of(config: dict) -> float:
 
 def step_count(config: dict) -> int:
     """`run.steps`, or the steps for `intruder.travel` at the intruder's speed, rounded up to
-    a multiple of `run.sample_every`."""
-    r = config["run"]
-    if r.get("steps") is not None:
-        return int(r["steps"])
-    raw = config["intruder"]["travel"] / (velocity_of(config) * r["dt"])
-    steps = math.ceil(raw * (1 - 1e-12))  # 0.3 / (0.25 * 2e-6) is 600000, not 600001
-    return int(math.ceil(steps / r["sample_every"]) * r["sample_every"])
+    a multiple of `run.sample_every` (`RunSettings.step_count`)."""
+    run = RunSettings.from_config(config)
+    if run.steps is not None:
+        return int(run.steps)  # no velocity needed (nor checked)
+    return run.step_count(velocity_of(config), config["intruder"]["travel"])
 
 
 def initial_atoms(config: dict, progress=None):
@@ -115,9 +114,9 @@ def initial_atoms(config: dict, progress=None):
 
         return read_packing(path, config), dict(source=str(path))
     from ..packing import make_packing
-    from ..packing.spec import PackingSpec
+    from .specs import packing_spec
 
-    atoms, record = make_packing(PackingSpec.from_config(config), progress=progress)
+    atoms, record = make_packing(packing_spec(config), progress=progress)
     return atoms, dict(source="store" if record.get("from_store") else "generated",
                        seed=record.get("seed"), phi=record.get("phi"),
                        homogeneity=record.get("homogeneity", {}).get("message"))
@@ -167,7 +166,7 @@ def check_config(config: dict) -> None:
     radius = 0.5 * d
     t_c = 3.2145 * (0.5 * mass / (config["contact"]["kn"] * math.sqrt(0.5 * radius))) ** 0.4 \
         * max(2 * v, 1e-3) ** -0.2
-    _refuse_dt(config["run"]["dt"], t_c, 2 * v)
+    _refuse_dt(RunSettings.from_config(config).dt, t_c, 2 * v)
 
 
 def _refuse_dt(dt: float, t_c: float, speed: float) -> str:
@@ -234,9 +233,8 @@ class Progress:
 
 def averaged(config: dict, samples: dict) -> np.ndarray:
     """Which samples enter the time averages: those after `run.transient` of travel."""
-    travelled = (velocity_of(config) * config["run"]["dt"]
-                 * np.asarray(samples.get("step", []), dtype=np.float64))
-    return travelled >= config["run"]["transient"]
+    return RunSettings.from_config(config).after_transient(velocity_of(config),
+                                                           samples.get("step", []))
 
 
 def analyze(config: dict, samples: dict) -> dict:
@@ -245,8 +243,7 @@ def analyze(config: dict, samples: dict) -> dict:
     if not len(samples.get("profile_sum", [])):
         return {}
     return analysis_mod.reduce_samples(samples, averaged(config, samples),
-                                       analysis_mod.spec(config),
-                                       config["analysis"]["pdf_bins"])
+                                       analysis_spec(config))
 
 
 def write_analyses(folder: Path, config: dict, samples: dict, fields=None) -> dict:
@@ -295,7 +292,7 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
         drag_err=block_error(drag) if len(drag) else float("nan"),
         contacts_mean=float(contacts.mean()) if len(contacts) else float("nan"),
         velocity=v,
-        travel=v * done * config["run"]["dt"],
+        travel=v * done * RunSettings.from_config(config).dt,
         steps=done,
         steps_requested=steps,
         n_grains=n_grains,
@@ -375,7 +372,7 @@ def plot(out_dir: str | Path) -> list[Path]:
     written = []
     plot_drag(folder, read_timeseries(folder / "timeseries.csv"), config)
     written.append(folder / "drag.png")
-    written += figures.run_figures(folder, config)
+    written += figures.run_figures(folder, run_view(config))
     if (folder / "trajectory.dump").exists():
         from ..report.packing_picture import save_packing_figure
         from ..io.trajectory import frame_atoms, read_frames
@@ -395,9 +392,10 @@ def plot_drag(folder: Path, samples: dict, config: dict) -> None:
     from ..report.figures import subplots
 
     fig, ax = subplots(figsize=(6, 3.5))
-    travelled = velocity_of(config) * config["run"]["dt"] * np.asarray(samples["step"], float)
+    run = RunSettings.from_config(config)
+    travelled = velocity_of(config) * run.dt * np.asarray(samples["step"], float)
     ax.plot(travelled, samples["drag"], lw=0.6)
-    ax.axvline(config["run"]["transient"], color="0.6", ls="--", lw=0.8)
+    ax.axvline(run.transient, color="0.6", ls="--", lw=0.8)
     ax.set_xlabel("intruder travel (m)")
     ax.set_ylabel("drag F_D (N)")
     ax.set_title(f"V = {velocity_of(config):g} m/s, mu = {config['contact']['mu']:g}, "
@@ -428,7 +426,7 @@ def prepare_run(config: dict, progress=None):
     system, state, layout = from_atoms(atoms, config["grains"]["areal_density"],
                                        config["grains"]["inertia"], intruder_velocity=v)
     params = contact_params(config)
-    warning = check_time_step(system, params, config["run"]["dt"], v)
+    warning = check_time_step(system, params, RunSettings.from_config(config).dt, v)
     if config["packing"]["file"]:
         warning = "\n".join(w for w in (warning, _file_geometry(atoms, config)) if w)
     return atoms, system, state, layout, params, source, warning
@@ -473,13 +471,13 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     folder.mkdir(parents=True, exist_ok=True)  # after the inputs passed their checks
     if warning:
         say(warning)
-    dt = config["run"]["dt"]
-    sample_every = config["run"]["sample_every"]
+    settings = RunSettings.from_config(config)
+    dt, sample_every = settings.dt, settings.sample_every
     steps = step_count(config)
     dump_every = config["output"]["dump_every"]
-    checkpoint_every = config["run"]["checkpoint_every"]
+    checkpoint_every = settings.checkpoint_every
     n_grains = system.n_grains
-    fields_spec = analysis_mod.field_spec(config)
+    fields_spec = field_spec(config)
     fields_every = config["analysis"]["fields_every"]
     fields = None if fields_spec is None else analysis_mod.FieldAverage(fields_spec)
     samples, done, wall, skin, lists = {}, 0, 0.0, None, None
@@ -520,9 +518,9 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
             writer.write(frame_from_state(state, system, layout, atoms=atoms, time=0.0))
     extra = dict(source=source)
     progress = Progress(steps, quiet, start_step=done)
-    observe = analysis_mod.observer(dt, analysis_mod.spec(config))
+    observe = analysis_mod.observer(dt, analysis_spec(config))
     boundaries = _boundaries(steps, config)
-    limit = config["run"]["max_overlap"]
+    limit = settings.max_overlap
     try:
         while done < steps:
             n = int(boundaries[np.searchsorted(boundaries, done, side="right")]) - done
@@ -554,7 +552,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
             append_timeseries(folder / "timeseries.csv", _columns(new))
             done += n
             if (fields is not None and done % fields_every == 0
-                    and velocity_of(config) * dt * done >= config["run"]["transient"]):
+                    and velocity_of(config) * dt * done >= settings.transient):
                 fields.add(analysis_mod.frame_fields(state, system, lists, params, dt,
                                                      fields_spec))
             if writer is not None and (done % dump_every == 0 or done == steps):
@@ -587,7 +585,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     plot_drag(folder, samples, config)
     from ..report.figures import run_figures
 
-    run_figures(folder, config)
+    run_figures(folder, run_view(config))
     return summary
 
 
@@ -601,7 +599,7 @@ def _boundaries(steps: int, config: dict) -> np.ndarray:
     """Segment ends: every multiple of `run.checkpoint_every` and of `output.dump_every`, and
     the last step. A function of the config only, so a resumed run cuts the same segments."""
     ends = {steps}
-    for every in (config["run"]["checkpoint_every"], config["output"]["dump_every"],
+    for every in (RunSettings.from_config(config).checkpoint_every, config["output"]["dump_every"],
                   config["analysis"]["fields_every"]):
         if every:
             ends.update(range(every, steps, every))

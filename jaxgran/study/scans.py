@@ -37,6 +37,7 @@ from ..io.scan_folder import read_scan, scan_summary, series_by_key  # noqa: F40
 from .. import analysis
 from . import config as cfg
 from . import experiment
+from .specs import RunSettings, analysis_spec
 from ..engine.batch import simulate_batch, stack
 from ..io.lammps_data import write_data
 from ..packing.spec import PackingSpec
@@ -77,9 +78,9 @@ def group_members(prepared: list[dict]) -> list[list[int]]:
     groups: dict = {}
     for k, p in enumerate(prepared):
         leaves, treedef = jax.tree_util.tree_flatten((p["system"], p["state"]))
-        run = p["config"]["run"]
-        key = (treedef, tuple(np.shape(x) for x in leaves), run["dt"], run["sample_every"],
-               analysis.spec(p["config"]))
+        run = RunSettings.from_config(p["config"])
+        key = (treedef, tuple(np.shape(x) for x in leaves), run.dt, run.sample_every,
+               analysis_spec(p["config"]))
         groups.setdefault(key, []).append(k)
     return list(groups.values())
 
@@ -97,7 +98,8 @@ def _prepare(members, say) -> list[dict]:
         system, state, _ = from_atoms(atoms, member["grains"]["areal_density"],
                                       member["grains"]["inertia"], intruder_velocity=v)
         params = experiment.contact_params(member)
-        warning = experiment.check_time_step(system, params, member["run"]["dt"], v)
+        warning = experiment.check_time_step(system, params,
+                                             RunSettings.from_config(member).dt, v)
         if warning:
             say(warning)
         prepared.append(dict(varied=varied, config=member, atoms=atoms, source=source,
@@ -139,8 +141,9 @@ def scan(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
 def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say,
                number: int = 0) -> list:
     first = group[0]["config"]
-    dt, sample_every = first["run"]["dt"], first["run"]["sample_every"]
-    limits = [p["config"]["run"]["max_overlap"] for p in group]
+    run = RunSettings.from_config(first)
+    dt, sample_every = run.dt, run.sample_every
+    limits = [RunSettings.from_config(p["config"]).max_overlap for p in group]
 
     def guard(k, piece):
         return experiment.overlap_error(limits[k], piece)
@@ -166,7 +169,7 @@ def _run_group(group: list[dict], folder: Path, indices: list[int], devices, say
                              stack([p["system"] for p in group]),
                              stack([p["params"] for p in group]), dt,
                              [p["steps"] for p in group], sample_every=sample_every,
-                             observe=analysis.observer(dt, analysis.spec(first)), guard=guard,
+                             observe=analysis.observer(dt, analysis_spec(first)), guard=guard,
                              progress=progress,
                              devices=devices)
     summaries = []
@@ -328,6 +331,16 @@ def _plot_scan(folder: Path, rows: list[dict], axes: list[str], fits: list[dict]
 def _scan_task(config: dict, folder: str, jobs: int = 1) -> list[dict]:
     """One scan, as a task (module level, so that Dask can send it to another process)."""
     return resumable_scan(config, folder, jobs=jobs, quiet=True)
+
+
+def _worker_scan_task(config: dict, folder: str, jobs: int = 1) -> list[dict]:
+    """`_scan_task` on a Dask worker: a process of its own, which nothing else set up, so the
+    task makes jaxgran's process settings first (`jaxgran.setup()`: float64, the worker's
+    `JAXGRAN_CPU_THREADS`; a second task on the same worker finds them made)."""
+    from ..process import setup
+
+    setup()
+    return _scan_task(config, folder, jobs)
 
 
 # --------------------------------------------------------------------------------------------
@@ -587,7 +600,8 @@ def _on_dask(configs, targets, cluster: str, retries: int, workers: int) -> list
     else:
         client = Client(cluster)
     try:
-        futures = [client.submit(_scan_task, config, target, retries=retries, pure=False)
+        futures = [client.submit(_worker_scan_task, config, target, retries=retries,
+                                 pure=False)
                    for config, target in zip(configs, targets, strict=True)]
         wait(futures)
         return [f.exception() if f.status == "error" else f.result() for f in futures]

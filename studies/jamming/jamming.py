@@ -483,6 +483,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     RESULTS.mkdir(parents=True, exist_ok=True)
     if not args.summarize:
+        import jaxgran
+
+        jaxgran.setup()  # float64 and JAXGRAN_CPU_THREADS, before the first array
         for seed in args.seeds:
             for mu in args.mu:
                 for fraction in args.fractions:

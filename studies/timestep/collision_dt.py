@@ -24,6 +24,8 @@ from helpers import crossing_times, fixed_list_run, separation, two_disks  # noq
 from jaxgran import simulation  # noqa: E402
 from test_collision_analytic import reference_collision  # noqa: E402
 
+jg.setup()  # float64 (and JAXGRAN_CPU_THREADS), before the first array
+
 DTS = (1e-7, 1e-6, 2e-6, 5e-6, 1e-5, 2e-5)
 CASES = ((0.009, 0.5), (0.0063, 0.5), (0.009, 0.02), (0.0063, 0.02))
 
