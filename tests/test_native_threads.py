@@ -3,7 +3,8 @@
 piece order. The forces and their vjp in P pieces equal the one-piece kernel's (and the JAX
 law's) to rounding, the per-slot springs bit for bit; repeated calls at one P are
 bit-identical; by default P follows the process's thread count (`JAXGRAN_CPU_THREADS`, a
-subprocess each), and a short simulation on two threads is the same in two runs."""
+subprocess each), and a short simulation on two threads is the same in two runs. The half list
+in pieces is the one-piece list exactly."""
 
 import json
 import os
@@ -17,6 +18,7 @@ import pytest
 import jaxgran as jg
 from helpers import crowded_lattice
 from jaxgran import forces, native
+from jaxgran.simulation import default_skin
 
 FRICTIONAL = jg.ContactParams(mu=0.5)
 DT = 2e-6
@@ -115,6 +117,26 @@ def test_pieces_under_vmap_match_a_loop(crowded, split_small):
             np.testing.assert_array_equal(np.asarray(a[b]), np.asarray(s))
 
 
+@pytest.mark.parametrize("pieces", [2, 3])
+def test_the_half_list_is_the_same_in_pieces(crowded, monkeypatch, pieces):
+    system, state, _ = crowded
+    skin = default_skin(system)
+    position = state.particles.position
+    monkeypatch.setattr(native, "MIN_ROWS_PER_PIECE", 16)
+
+    def half_list(capacity):
+        return [np.asarray(a) for a in jax.jit(lambda x: native.half_list(
+            x, system, skin, capacity))(position)]
+
+    for capacity in (1024, 128):  # room for every pair, and an overflow
+        monkeypatch.setattr(native, "PIECES", 1)
+        one = half_list(capacity)
+        monkeypatch.setattr(native, "PIECES", pieces)
+        for a, b in zip(half_list(capacity), one, strict=True):
+            np.testing.assert_array_equal(a, b)  # the same pairs in the same order
+    assert int(one[2]) > 128  # (the second capacity did overflow)
+
+
 # One process per thread count (XLA sizes its pool once per process). The lattice of
 # `crowded_lattice`, split in 64-slot pieces at the least: the default split is one piece per
 # thread; the forces and torques after 300 steps and the 300-step states are printed as JSON.
@@ -127,6 +149,7 @@ sys.path.insert(0, sys.argv[1])
 import jax
 from helpers import crowded_lattice
 from jaxgran import forces, native
+from jaxgran.simulation import default_skin
 native.MIN_SLOTS_PER_PIECE = 64
 params = jg.ContactParams(mu=0.5)
 system, state, lists = crowded_lattice(False, params, 2e-6, steps=300)

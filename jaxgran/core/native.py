@@ -21,7 +21,8 @@ on that pool, each scattering into a private per-particle buffer, and sum the bu
 order. The results are a function of the piece count alone: bit-identical from run to run on
 a given number of threads, the one-thread kernel's to rounding on another (one piece is the
 serial loop, unchanged). Lists shorter than `2 * MIN_SLOTS_PER_PIECE` slots stay in one piece.
-The half list is built on one thread.
+The half list's search is split by particle rows the same way; its pairs come out in the same
+order whatever the split.
 
 What stays in JAX: the law itself is `contact.hertz_history`, which the kernels mirror line by
 line (the tests compare the forces and the vjp to the JAX law's to rounding); every platform
@@ -83,6 +84,9 @@ PIECES: int | None = None
 #: this (a hand-off to the pool costs more than a short piece gains; benchmarks/RESULTS.md,
 #: "a parallel native step")
 MIN_SLOTS_PER_PIECE = 4096
+#: the same for the half list's search, in particle rows (its pairs come out in the same order
+#: whatever the split)
+MIN_ROWS_PER_PIECE = 2048
 
 
 class NativeBuildError(RuntimeError):
@@ -276,4 +280,5 @@ def half_list(position, system, skin, capacity: int):
     call = jax.ffi.ffi_call(HALF_LIST_TARGET, out_types, vmap_method=VMAP_METHOD)
     return call(position, radius, jax.lax.stop_gradient(scalars),
                 n_disks=np.int64(system.n_disks), n_mobile=np.int64(system.n_mobile),
-                periodic_y=np.int64(bool(system.periodic_y)))
+                periodic_y=np.int64(bool(system.periodic_y)), pieces=np.int64(PIECES or 0),
+                min_rows=np.int64(MIN_ROWS_PER_PIECE))

@@ -864,10 +864,12 @@ ffi::Error GrainForcesVjpImpl(ffi::ThreadPool pool,
 // 2 r_max + skin wide. Distances use the minimum image exactly as neighbors.minimum_image
 // does, so the pair set is the one jax-md's list gives after `_within_pair_cutoff`.
 
-// The half list of one member (see HalfListImpl for the layouts).
+// The half list of one member (see HalfListImpl for the layouts); the search over rows in
+// `pieces` pieces on `pool`, the pairs in the same order whatever the count.
 void half_list_one(const double* x, const double* r, const double* s, int32_t* out_i,
                    int32_t* out_j, int32_t* count, int64_t n, int64_t capacity,
-                   int64_t n_disks, int64_t n_mobile, bool periodic_y) {
+                   int64_t n_disks, int64_t n_mobile, bool periodic_y, int64_t pieces,
+                   ffi::ThreadPool* pool) {
   // x [N, 2], r (radii) [N], s (scalars) [5]; out: out_i, out_j [capacity], count []
   const double lx = s[0], ly = s[1], y_low = s[2], skin = s[3], cell_size = s[4];
 
@@ -901,40 +903,64 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
     return lobes && (i - n_disks) / 2 == (j - n_disks) / 2;  // one dumbbell
   };
 
-  int64_t found = 0;
-  int64_t neighbors[9];
-  for (int64_t i = 0; i < n; ++i) {
-    const int64_t cx = cell_of[i] % nx, cy = cell_of[i] / nx;
-    int64_t n_cells = 0;
-    for (int64_t oy = -1; oy <= 1; ++oy) {
-      int64_t yy = cy + oy;
-      if (periodic_y) {
-        yy = (yy + ny) % ny;
-      } else if (yy < 0 || yy >= ny) {
-        continue;
+  // the pairs of rows [i_begin, i_end), in order, each handed to emit(i, j)
+  auto find = [&](int64_t i_begin, int64_t i_end, auto&& emit) {
+    int64_t neighbors[9];
+    for (int64_t i = i_begin; i < i_end; ++i) {
+      const int64_t cx = cell_of[i] % nx, cy = cell_of[i] / nx;
+      int64_t n_cells = 0;
+      for (int64_t oy = -1; oy <= 1; ++oy) {
+        int64_t yy = cy + oy;
+        if (periodic_y) {
+          yy = (yy + ny) % ny;
+        } else if (yy < 0 || yy >= ny) {
+          continue;
+        }
+        for (int64_t ox = -1; ox <= 1; ++ox) {
+          const int64_t c = yy * nx + (cx + ox + nx) % nx;
+          bool seen = false;  // with fewer than 3 cells a side, offsets repeat cells
+          for (int64_t m = 0; m < n_cells; ++m) seen |= neighbors[m] == c;
+          if (!seen) neighbors[n_cells++] = c;
+        }
       }
-      for (int64_t ox = -1; ox <= 1; ++ox) {
-        const int64_t c = yy * nx + (cx + ox + nx) % nx;
-        bool seen = false;  // with fewer than 3 cells a side, offsets repeat cells
-        for (int64_t m = 0; m < n_cells; ++m) seen |= neighbors[m] == c;
-        if (!seen) neighbors[n_cells++] = c;
+      for (int64_t m = 0; m < n_cells; ++m) {
+        for (int64_t q = start[neighbors[m]]; q < start[neighbors[m] + 1]; ++q) {
+          const int64_t j = members[q];
+          if (j >= i || excluded(i, j)) continue;
+          double dx = x[2 * i] - x[2 * j];
+          double dy = x[2 * i + 1] - x[2 * j + 1];
+          dx = dx - lx * std::nearbyint(dx / lx);
+          if (periodic_y) dy = dy - ly * std::nearbyint(dy / ly);
+          const double reach = r[i] + r[j] + skin;
+          if (dx * dx + dy * dy < reach * reach) emit(i, j);
+        }
       }
     }
-    for (int64_t m = 0; m < n_cells; ++m) {
-      for (int64_t q = start[neighbors[m]]; q < start[neighbors[m] + 1]; ++q) {
-        const int64_t j = members[q];
-        if (j >= i || excluded(i, j)) continue;
-        double dx = x[2 * i] - x[2 * j];
-        double dy = x[2 * i + 1] - x[2 * j + 1];
-        dx = dx - lx * std::nearbyint(dx / lx);
-        if (periodic_y) dy = dy - ly * std::nearbyint(dy / ly);
-        const double reach = r[i] + r[j] + skin;
-        if (dx * dx + dy * dy < reach * reach) {
-          if (found < capacity) {
-            out_i[found] = static_cast<int32_t>(i);
-            out_j[found] = static_cast<int32_t>(j);
-          }
-          ++found;
+  };
+
+  int64_t found = 0;
+  if (pieces <= 1) {  // one thread: straight into the outputs
+    find(0, n, [&](int64_t i, int64_t j) {
+      if (found < capacity) {
+        out_i[found] = static_cast<int32_t>(i);
+        out_j[found] = static_cast<int32_t>(j);
+      }
+      ++found;
+    });
+  } else {  // rows in pieces, each piece's pairs in its own list, concatenated in order
+    std::vector<std::vector<int32_t>> lists(pieces);
+    run_pieces(pool, pieces, [&](int64_t p) {
+      std::vector<int32_t>& own = lists[p];
+      find(row_begin(n, pieces, p), row_begin(n, pieces, p + 1), [&](int64_t i, int64_t j) {
+        own.push_back(static_cast<int32_t>(i));
+        own.push_back(static_cast<int32_t>(j));
+      });
+    });
+    for (const std::vector<int32_t>& own : lists) {
+      for (size_t m = 0; m < own.size(); m += 2, ++found) {
+        if (found < capacity) {
+          out_i[found] = own[m];
+          out_j[found] = own[m + 1];
         }
       }
     }
@@ -943,22 +969,26 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
   *count = static_cast<int32_t>(std::min<int64_t>(found, INT32_MAX));
 }
 
-ffi::Error HalfListImpl(ffi::Buffer<ffi::F64> position,  // [N, 2]
+ffi::Error HalfListImpl(ffi::ThreadPool pool,
+                        ffi::Buffer<ffi::F64> position,  // [N, 2]
                         ffi::Buffer<ffi::F64> radius,    // [N]
                         ffi::Buffer<ffi::F64> scalars,   // [5] lx ly y_low skin cell_size
                         ffi::ResultBuffer<ffi::S32> pair_i,  // [K], N where empty
                         ffi::ResultBuffer<ffi::S32> pair_j,  // [K], N where empty
                         ffi::ResultBuffer<ffi::S32> count,   // [] pairs found (may exceed K)
-                        int64_t n_disks, int64_t n_mobile, int64_t periodic_y) {
-  // one member, or a batch under jax.vmap (vmap_method="broadcast_all")
+                        int64_t n_disks, int64_t n_mobile, int64_t periodic_y,
+                        int64_t pieces, int64_t min_rows) {
+  // one member, or a batch under jax.vmap (vmap_method="broadcast_all"); rows in pieces as
+  // split_slots cuts slots (the pair list does not depend on the count)
   const int64_t n = radius.dimensions().back();
   const int64_t capacity = pair_i->dimensions().back();
   const int64_t batch = n > 0 ? radius.element_count() / n : 0;
+  const int64_t row_pieces = split_slots(n, pool.num_threads(), pieces, min_rows).pieces;
   for (int64_t b = 0; b < batch; ++b) {
     half_list_one(position.typed_data() + b * 2 * n, radius.typed_data() + b * n,
                   scalars.typed_data() + b * 5, pair_i->typed_data() + b * capacity,
                   pair_j->typed_data() + b * capacity, count->typed_data() + b, n, capacity,
-                  n_disks, n_mobile, periodic_y != 0);
+                  n_disks, n_mobile, periodic_y != 0, row_pieces, &pool);
   }
   return ffi::Error::Success();
 }
@@ -1026,6 +1056,7 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
     JaxgranHalfList, HalfListImpl,
     ffi::Ffi::Bind()
+        .Ctx<ffi::ThreadPool>()
         .Arg<ffi::Buffer<ffi::F64>>()
         .Arg<ffi::Buffer<ffi::F64>>()
         .Arg<ffi::Buffer<ffi::F64>>()
@@ -1034,4 +1065,6 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Ret<ffi::Buffer<ffi::S32>>()
         .Attr<int64_t>("n_disks")
         .Attr<int64_t>("n_mobile")
-        .Attr<int64_t>("periodic_y"));
+        .Attr<int64_t>("periodic_y")
+        .Attr<int64_t>("pieces")
+        .Attr<int64_t>("min_rows"));
