@@ -139,3 +139,29 @@ def test_the_analysis_spec_carries_pdf_bins_without_splitting_compiled_chunks():
     assert spec == default and hash(spec) == hash(default)
     assert field_spec(cfg.defaults()) == FieldSpec(width=0.01, spacing=0.005)
     assert field_spec(cfg.load(overrides=["analysis.fields_every=0"])) is None
+
+
+def test_every_default_the_library_shares_with_the_schema_has_one_source():
+    import inspect
+
+    from jaxgran.core import bodies
+    from jaxgran.io.systems import from_atoms, lattice_atoms
+    from jaxgran.packing import homogeneity, random_insertion
+
+    schema = cfg.SCHEMA
+    assert schema["grains"]["areal_density"].default == bodies.AREAL_DENSITY
+    assert schema["grains"]["inertia"].default == bodies.INERTIA
+    for function in (from_atoms,):
+        defaults = {k: p.default for k, p in inspect.signature(function).parameters.items()}
+        assert defaults["areal_density"] == bodies.AREAL_DENSITY
+        assert defaults["inertia"] == bodies.INERTIA
+    for function in (random_insertion, lattice_atoms):
+        defaults = {k: p.default for k, p in inspect.signature(function).parameters.items()}
+        for name in ("disk_diameter", "lobe_diameter"):
+            assert defaults[name] == schema["grains"][name].default
+        for name in ("polydispersity", "dumbbell_fraction"):
+            assert defaults[name] == schema["system"][name].default
+    check = inspect.signature(homogeneity.check).parameters
+    for key, arg in (("cell", "cell"), ("band", "band"), ("margin", "wall_margin"),
+                     ("tolerance", "tolerance")):
+        assert check[arg].default == schema["packing"][f"homogeneity_{key}"].default

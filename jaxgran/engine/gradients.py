@@ -44,6 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import neighbors as nl
+from ..core.bodies import AREAL_DENSITY
 from ..core.contact import ContactParams
 from ..core.integrate import evaluate_forces, step
 from ..core.intruder import drag as drag_of
@@ -189,7 +190,8 @@ def _value_and_grad(theta, state, system, lists, params, dt, mask, n_chunks, chu
 
 def drag_gradient(state: State, system: System, lists, params: ContactParams, dt: float,
                   n_chunks: int, chunk_samples: int, sample_every: int, skin: float,
-                  wrt=("mu",), areal_density: float = 20.0, mask=None, setup: bool = False):
+                  wrt=("mu",), areal_density: float = AREAL_DENSITY, mask=None,
+                  setup: bool = False):
     """Mean drag over a window and its gradient with respect to the parameters `wrt`.
 
     **Returns:** `(value, {name: d value / d name}, final_state)`. **Raises:** `ValueError`

@@ -34,6 +34,7 @@ import re
 
 import numpy as np
 
+from ..core.bodies import AREAL_DENSITY
 from . import atomic
 from .errors import InputError
 
@@ -457,7 +458,7 @@ def lobe_images(atoms: AtomData) -> np.ndarray:
     return image
 
 
-def write_data(path, atoms: AtomData, areal_density: float = 20.0,
+def write_data(path, atoms: AtomData, areal_density: float = AREAL_DENSITY,
                title: str = "jaxgran packing (atom_style hybrid sphere molecular)") -> None:
     """Write `atoms` as a LAMMPS data file for ``atom_style hybrid sphere molecular``.
 

@@ -37,6 +37,7 @@ from collections.abc import Iterable, Sequence
 
 import numpy as np
 
+from ..core.bodies import AREAL_DENSITY
 from .lammps_data import (
     KNOWN_TYPES,
     TYPE_DISK,
@@ -87,7 +88,7 @@ class LammpsModel:
     gamma_t: float
     mu: float
     dt: float
-    areal_density: float = 20.0
+    areal_density: float = AREAL_DENSITY
     inertia: str = "sphere"        # "sphere" (2/5, LAMMPS default) or "disk" (1/2)
     intruder_velocity: float = 0.0  # m/s along +x (fix move linear); intruder = type 3 atoms
     skin: float = 0.002

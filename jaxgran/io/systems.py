@@ -32,8 +32,9 @@ class Layout:
     n_walls: int
 
 
-def from_atoms(atoms: AtomData, areal_density: float = 20.0, inertia: str = "disk",
-               intruder_velocity: float = 0.0, periodic_y: bool = False):
+def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
+               inertia: str = rigid.INERTIA, intruder_velocity: float = 0.0,
+               periodic_y: bool = False):
     """The system, initial state and layout described by a set of atoms.
 
     **Arguments:**
@@ -186,9 +187,11 @@ def to_atoms(state: State, system: System, layout: Layout, box) -> dict:
                 force=force[order], torque=torque[order])
 
 
-def lattice_atoms(lx: float = 0.2, h: float = 0.1, dumbbell_fraction: float = 0.5,
-                  intruder_diameter: float = 0.02, disk_diameter: float = 0.01,
-                  lobe_diameter: float = 0.007, polydispersity: float = 0.1,
+def lattice_atoms(lx: float = 0.2, h: float = 0.1,
+                  dumbbell_fraction: float = rigid.DUMBBELL_FRACTION,
+                  intruder_diameter: float = 0.02, disk_diameter: float = rigid.DISK_DIAMETER,
+                  lobe_diameter: float = rigid.LOBE_DIAMETER,
+                  polydispersity: float = rigid.POLYDISPERSITY,
                   spacing: float = 1.1, speed: float = 0.0, seed: int = 0,
                   walls: bool = True, intruder: bool = True,
                   intruder_velocity: float = 0.0) -> AtomData:

@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from ..core import bodies as _bodies
 from ..io.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
 from ..io.systems import WALL_DIAMETER
 from .spec import PackingSpec, as_spec
@@ -99,10 +100,12 @@ class _PlacedDisks:
         self.n += m
 
 
-def random_insertion(lx: float, h: float, phi: float, dumbbell_fraction: float = 0.5,
+def random_insertion(lx: float, h: float, phi: float,
+                     dumbbell_fraction: float = _bodies.DUMBBELL_FRACTION,
                      intruder_diameter: float = 0.05, seed: int = 0,
-                     disk_diameter: float = 0.01, lobe_diameter: float = 0.007,
-                     polydispersity: float = 0.1, batch: int = 1024,
+                     disk_diameter: float = _bodies.DISK_DIAMETER,
+                     lobe_diameter: float = _bodies.LOBE_DIAMETER,
+                     polydispersity: float = _bodies.POLYDISPERSITY, batch: int = 1024,
                      max_batches: int = 100000) -> AtomData:
     """Random sequential insertion up to area fraction `phi` between walls at `y = +-h`.
 

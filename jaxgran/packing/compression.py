@@ -174,8 +174,8 @@ def packing_atoms(state: State, system: System, layout, template: AtomData, h: f
 
 
 def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
-             contact: ContactParams | None = None, areal_density: float = 20.0,
-             inertia: str = "disk", progress=None, on_chunk=None):
+             contact: ContactParams | None = None, areal_density: float = rigid.AREAL_DENSITY,
+             inertia: str = rigid.INERTIA, progress=None, on_chunk=None):
     """Compress a packing with walls at `+-h0` (from its box) to walls at `+-h`, then relax.
 
     The channel shrinks continuously at `strain_rate` in chunks of `stage_steps` steps

@@ -35,6 +35,14 @@ from scipy import stats
 from ..io.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, AtomData
 from ..io.systems import WALL_DIAMETER
 
+#: the check's defaults, their one source (`check`, `channel_grid` and the `[packing]`
+#: table's `homogeneity_*` keys): cell size (m), band width (m), width left out next to each
+#: wall (m), allowed relative deviation of a band
+CELL = 0.01
+BAND = 0.05
+WALL_MARGIN = 0.02
+TOLERANCE = 0.02
+
 
 def _chord_integral(x, r):
     """`G(x) = integral_0^x sqrt(r^2 - t^2) dt` for `|x| <= r`."""
@@ -102,7 +110,7 @@ class ChannelCells:
 Grid = ChannelCells
 
 
-def channel_grid(lx: float, h: float, cell: float = 0.01) -> ChannelCells:
+def channel_grid(lx: float, h: float, cell: float = CELL) -> ChannelCells:
     g = h - 0.5 * WALL_DIAMETER
     return ChannelCells(lx=float(lx), half_gap=float(g), nx=max(1, round(lx / cell)),
                 ny=max(1, round(2 * g / cell)))
@@ -212,8 +220,8 @@ def _profile(grain, free, edges, segment, n_tests, alpha):
     return phi, quantile * stderr / phi
 
 
-def check(atoms: AtomData, h: float, cell: float = 0.01, band: float = 0.05,
-          wall_margin: float = 0.02, tolerance: float = 0.02,
+def check(atoms: AtomData, h: float, cell: float = CELL, band: float = BAND,
+          wall_margin: float = WALL_MARGIN, tolerance: float = TOLERANCE,
           false_alarm: float = 0.01) -> Homogeneity:
     """Test the profiles of local area fraction across and along the channel.
 

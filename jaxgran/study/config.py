@@ -29,8 +29,11 @@ from typing import Any
 import tomli_w
 
 from ..analysis import AnalysisSpec, FieldSpec
+from ..core import bodies as _grains
+from ..core.bodies import AREAL_DENSITY, INERTIA, INERTIA_PREFACTOR
 from ..core.contact import ContactParams
 from ..io import atomic
+from ..packing import homogeneity as _homogeneity
 from ..packing.compression import Protocol
 
 
@@ -102,17 +105,21 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "system": {
         # random packings of these grains jam near 0.84-0.87: beyond 0.88 compression cannot go
         "phi": _f(0.77, 0.0, 0.88, low_open=True, doc="area fraction, Eq. (3)"),
-        "dumbbell_fraction": _f(0.5, 0.0, 1.0, doc="fraction of grains that are dumbbells"),
+        "dumbbell_fraction": _f(_grains.DUMBBELL_FRACTION, 0.0, 1.0,
+                                doc="fraction of grains that are dumbbells"),
         "lx": _f(0.3, 0.0, 100.0, low_open=True, doc="periodic length (m)"),
         "h": _f(0.1, 0.0, 100.0, low_open=True, doc="walls at y = +-h (m)"),
-        "polydispersity": _f(0.1, 0.0, 0.5, doc="diameters uniform in [1-p, 1+p] x nominal"),
+        "polydispersity": _f(_grains.POLYDISPERSITY, 0.0, 0.5,
+                             doc="diameters uniform in [1-p, 1+p] x nominal"),
         "seed": _i(0, 0, 2**63 - 1, doc="random seed of the packing"),
     },
     "grains": {
-        "disk_diameter": _f(0.01, 0.0, 1.0, low_open=True, doc="mean disk diameter (m)"),
-        "lobe_diameter": _f(0.007, 0.0, 1.0, low_open=True, doc="mean lobe diameter (m)"),
-        "areal_density": _f(20.0, 0.0, None, low_open=True, doc="rho_A (kg/m^2)"),
-        "inertia": Key("disk", "str", choices=("disk", "sphere"),
+        "disk_diameter": _f(_grains.DISK_DIAMETER, 0.0, 1.0, low_open=True,
+                            doc="mean disk diameter (m)"),
+        "lobe_diameter": _f(_grains.LOBE_DIAMETER, 0.0, 1.0, low_open=True,
+                            doc="mean lobe diameter (m)"),
+        "areal_density": _f(AREAL_DENSITY, 0.0, None, low_open=True, doc="rho_A (kg/m^2)"),
+        "inertia": Key(INERTIA, "str", choices=tuple(INERTIA_PREFACTOR),
                        doc="moment of inertia prefactor 1/2 (disk) or 2/5 (sphere, LAMMPS)"),
     },
     "contact": {
@@ -165,10 +172,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": _i(_PROTOCOL.max_steps, 1, None,
                         doc="most steps of compression and relaxation"),
         "dt": _f(_PROTOCOL.dt, 0.0, 1e-3, low_open=True, doc="time step during packing (s)"),
-        "homogeneity_cell": _f(0.01, 0.0, None, low_open=True, doc="grid cell (m)"),
-        "homogeneity_band": _f(0.05, 0.0, None, low_open=True, doc="band width (m)"),
-        "homogeneity_margin": _f(0.02, 0.0, None, doc="width next to walls left out (m)"),
-        "homogeneity_tolerance": _f(0.02, 0.0, 1.0, low_open=True,
+        "homogeneity_cell": _f(_homogeneity.CELL, 0.0, None, low_open=True, doc="grid cell (m)"),
+        "homogeneity_band": _f(_homogeneity.BAND, 0.0, None, low_open=True, doc="band width (m)"),
+        "homogeneity_margin": _f(_homogeneity.WALL_MARGIN, 0.0, None,
+                                 doc="width next to walls left out (m)"),
+        "homogeneity_tolerance": _f(_homogeneity.TOLERANCE, 0.0, 1.0, low_open=True,
                                     doc="allowed relative deviation of a band"),
         "retries": _i(3, 0, 100, doc="new seeds tried when a packing fails the check"),
         "store": Key("", "str", doc="packing store folder (default ~/.cache/jaxgran/packings "

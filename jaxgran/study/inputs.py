@@ -11,6 +11,7 @@ folder with a member missing, and the data-file velocities jaxgran will not use.
 from __future__ import annotations
 
 
+from ..core.bodies import AREAL_DENSITY, INERTIA
 from ..io.errors import InputError  # noqa: F401  (raised here, and re-exported)
 
 
@@ -73,8 +74,8 @@ def check_overlaps(atoms, source: str, limit: float) -> None:
         f"run.max_overlap = {100 * limit:g}%); the run would stop at its first step")
 
 
-def velocity_note(atoms, source: str, areal_density: float = 20.0,
-                  inertia: str = "disk") -> str:
+def velocity_note(atoms, source: str, areal_density: float = AREAL_DENSITY,
+                  inertia: str = INERTIA) -> str:
     """A one-line warning where a file's velocities are not the ones a run starts from.
 
     `systems.from_atoms` replaces each lobe's velocity and spin by its dumbbell's rigid motion
