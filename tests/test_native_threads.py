@@ -53,9 +53,11 @@ def _forces(args, update_spring):
         *a, update_spring))(*args)]
 
 
-def _vjp(args, cotangent):
-    _, back = jax.vjp(lambda *a: forces.grain_forces(*a, True), *args)
-    return [np.asarray(g) for g in jax.tree_util.tree_leaves(back(cotangent))
+def _vjp(args, cotangent, law=forces.grain_forces):
+    """The float cotangents of every argument but dt (the JAX law's carries a rounding
+    artefact there: tests/test_native_vjp.py)."""
+    _, back = jax.vjp(lambda *a: law(*a, True), *args)
+    return [np.asarray(g) for g in jax.tree_util.tree_leaves(back(cotangent)[:7])
             if g.dtype != jax.dtypes.float0]
 
 
@@ -98,6 +100,10 @@ def test_pieces_give_the_one_piece_vjp(crowded, split_small, pieces):
     for a, b in zip(got, again, strict=True):
         assert np.array_equal(a, b)
     _assert_close(got, one, 1e-13)
+    want = _vjp(args, cotangent, forces.jax_grain_forces)
+    for a, b in zip(got, want, strict=True):
+        scale = float(np.max(np.abs(b), initial=0.0))
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-13 * scale)
 
 
 def test_pieces_under_vmap_match_a_loop(crowded, split_small):
