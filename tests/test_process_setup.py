@@ -47,10 +47,19 @@ def test_importing_jaxgran_switches_nothing_and_a_float32_state_is_refused():
     assert "after setup: float64 True" in out
 
 
-def test_jax_enable_x64_in_the_environment_is_enough():
+def test_jax_enable_x64_in_the_environment_is_enough_but_cores_need_the_setup():
     proc = _python(OLD_SCRIPT, JAX_ENABLE_X64="1")
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "x64 after import: True" in proc.stdout and "refused" not in proc.stdout
+    # a core count that only setup() applies, asked for without it: said once, in one line
+    # (and setup() after the first arrays is too late for it: an error, not a silent no-op)
+    proc = _python(OLD_SCRIPT, JAX_ENABLE_X64="1", JAXGRAN_CPU_THREADS="1")
+    if len(os.sched_getaffinity(0)) > 1:
+        assert "comes too late" in proc.stderr.strip().splitlines()[-1]
+    warned = [line for line in proc.stderr.splitlines() if "has no effect" in line]
+    assert len(warned) == 1, proc.stderr[-2000:]
+    assert "JAXGRAN_CPU_THREADS=1 has no effect: jaxgran.setup() was not called" in warned[0]
+    assert "<string>" in warned[0]  # the warning points at the user's call
 
 
 def test_the_engine_refuses_a_float32_state_in_one_line():

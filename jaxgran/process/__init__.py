@@ -50,4 +50,9 @@ def setup(cpu_threads: int | None = None) -> None:
         threads.CHOICE = f"jaxgran.setup(cpu_threads={cpu_threads})"
 
 
-__all__ = ["setup"]
+def is_set_up() -> bool:
+    """**Returns:** whether `setup` has applied the environment's core settings."""
+    return _ENVIRONMENT_APPLIED
+
+
+__all__ = ["is_set_up", "setup"]

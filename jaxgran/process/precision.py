@@ -11,11 +11,19 @@ script that relied on the import gets this error, not float32 results. Where it 
   (`engine.gradients`): the dtype of the state they are given, which also catches a state made
   by hand or made before `setup()` was called.
 
+With float64 on but `setup()` never called (`JAX_ENABLE_X64=1` alone), a
+`JAXGRAN_CPU_THREADS` or `JAXGRAN_CPU_LIST` in the environment would be ignored without a word
+(they used to act at import), and the thread count changes the rounding of the native kernels'
+sums: `from_atoms` then warns, in one line, that it has no effect.
+
 Reading a LAMMPS data file needs no check: `read_data` gives NumPy float64 arrays whatever
 JAX's mode; the state made from them is checked.
 """
 
 from __future__ import annotations
+
+import os
+import warnings
 
 import jax
 import numpy as np
@@ -36,6 +44,18 @@ def require_x64(where: str) -> None:
     **Raises:** `PrecisionError`, one line naming the fix."""
     if not jax.config.jax_enable_x64:
         raise PrecisionError(f"{where}: JAX is in float32 mode; {FIX}")
+    _warn_unapplied_cores()
+
+
+def _warn_unapplied_cores() -> None:
+    """A one-line warning when the environment asks for cores that nothing applied."""
+    from . import is_set_up
+
+    asked = [f"{k}={os.environ[k].strip()}" for k in ("JAXGRAN_CPU_THREADS", "JAXGRAN_CPU_LIST")
+             if os.environ.get(k, "").strip()]
+    if asked and not is_set_up():
+        warnings.warn(f"{', '.join(asked)} has no effect: jaxgran.setup() was not called "
+                      "(call it first, before creating arrays)", RuntimeWarning, stacklevel=4)
 
 
 def check_float64(array, where: str) -> None:
