@@ -165,3 +165,15 @@ def test_every_default_the_library_shares_with_the_schema_has_one_source():
     for key, arg in (("cell", "cell"), ("band", "band"), ("margin", "wall_margin"),
                      ("tolerance", "tolerance")):
         assert check[arg].default == schema["packing"][f"homogeneity_{key}"].default
+
+
+def test_the_moved_analysis_readers_still_import_from_analysis_with_a_warning():
+    import jaxgran.analysis as analysis
+    from jaxgran.study import config, specs
+
+    with pytest.warns(DeprecationWarning, match="study.specs.analysis_spec"):
+        old = analysis.spec
+    assert old is specs.analysis_spec
+    assert old(config.defaults()) == specs.analysis_spec(config.defaults())
+    with pytest.warns(DeprecationWarning, match="study.specs.field_spec"):
+        assert analysis.field_spec is specs.field_spec

@@ -494,3 +494,20 @@ def force_network(state, system, lists, params, dt) -> dict:
                 kind=kind, intruder_position=np.asarray(state.intruder.position),
                 intruder_radius=np.asarray(system.intruder_radius), lx=np.asarray(system.lx),
                 step=np.asarray(state.step))
+
+
+#: names that moved to the study layer (the config dict is read there only), kept importable
+#: from here for old scripts: `jaxgran.analysis.spec(config)` still works, with a warning
+_MOVED = {"spec": "analysis_spec", "field_spec": "field_spec"}
+
+
+def __getattr__(name):
+    if name in _MOVED:
+        import importlib
+        import warnings
+
+        warnings.warn(f"jaxgran.analysis.{name} moved to jaxgran.study.specs.{_MOVED[name]}",
+                      DeprecationWarning, stacklevel=2)
+        # by name at call time: the analysis layer does not import the study layer
+        return getattr(importlib.import_module("jaxgran.study.specs"), _MOVED[name])
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
