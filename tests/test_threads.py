@@ -67,6 +67,8 @@ def test_runs_started_side_by_side_get_different_cores(tmp_path):
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
 @pytest.mark.parametrize("atoms, env, cores, says", [
     (500, {}, 1, "one core: 500 atoms"),
+    (5_000, {}, 1, "one core: 5000 atoms"),
+    (8_000, {}, None, "every allowed core: 8000 atoms"),
     (50_000, {}, None, "every allowed core: 50000 atoms"),
     (500, {"JAXGRAN_CPU_THREADS": "2"}, 2, "JAXGRAN_CPU_THREADS=2"),
 ])

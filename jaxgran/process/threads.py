@@ -61,12 +61,13 @@ def limit_cpu_threads(n: int, source: str = "cpu_threads") -> None:
 #: open lock files of the cores this process claimed (held until it exits)
 _CLAIMED: list = []
 
-#: below this many atoms a step runs faster on one core than on two on the 2-core CPUs this
-#: project measured (benchmarks/RESULTS.md, "CPU cores": N = 1 949 took 146 us a step on one
-#: core and 197 us on two, N = 8 132 about the same, and whole runs at 29 600 atoms did
-#: 9.6e6 particle-steps/s on one core and 1.36e7 on two): XLA's thread pool costs more in
-#: hand-offs than it gains on a small system
-SINGLE_CORE_BELOW = 10_000
+#: below this many atoms a second core gains nothing on the 2-core CPUs this project measured
+#: (benchmarks/RESULTS.md, "a parallel native step": with the pair kernels split over the
+#: threads, 1 949 and 4 053 atoms took as long a step on two cores as on one, 8 132 took
+#: less on two): below it the second core is better spent on a second run. XLA's own part of the
+#: step does not gain from the second core at these sizes; the kernels do once the pair list
+#: is long enough to split (`native.MIN_SLOTS_PER_PIECE`)
+SINGLE_CORE_BELOW = 6_000
 #: how this process's thread count was chosen (a run's summary.json records it)
 CHOICE = "every allowed core (default)"
 
