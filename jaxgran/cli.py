@@ -359,6 +359,13 @@ def main(argv=None) -> int:
     p.add_argument("--picture", help="also draw the packing (PNG), as the paper's Fig. 1")
     p.add_argument("--no-store", action="store_true",
                    help="neither read nor write the packing store")
+    p = sub.add_parser(
+        "native", help="build the native CPU kernels now and say which force path runs",
+        description="Compile (or find in the cache) the C++ contact-force kernels for this "
+        "CPU, jaxlib and compiler, load them, and print which force path a run will use. "
+        "Exit status 0 when the native kernels are in use, 1 when the JAX law would run "
+        "instead (the line says why: no compiler, a failed build, JAXGRAN_NATIVE=off). Run "
+        "it after installing to see a missing compiler then, not as a warning in a run.")
     args = parser.parse_args(argv)
     _setup_process(args.command)
     try:
@@ -377,6 +384,20 @@ def _setup_process(command: str) -> None:
         setup()
     except (ValueError, RuntimeError) as err:
         refuse(command, err)
+
+
+def _native() -> int:
+    from .core import native
+
+    try:
+        reason = native.unavailable_reason()
+    except native.NativeBuildError as err:  # JAXGRAN_NATIVE=require
+        reason = str(err).splitlines()[0]
+    if reason is None:
+        print(f"jaxgran native: in use: {native.build()} (flags {' '.join(native.FLAGS)})")
+        return 0
+    print(f"jaxgran native: not in use, the JAX contact law runs instead: {reason}")
+    return 1
 
 
 def _plot(args) -> int:
@@ -420,6 +441,8 @@ def _dispatch(args) -> int:
         return resume(args)
     if args.command == "plot":
         return _plot(args)
+    if args.command == "native":
+        return _native()
     # configs are validated here, before anything is built or compiled; a packing file is
     # read and checked before the first compilation (experiment.initial_atoms)
     config = load_config(args.config, args.set)

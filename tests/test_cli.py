@@ -71,3 +71,24 @@ def test_a_bad_scan_member_is_refused_before_anything_runs(args, message, capsys
         cli.main(["scan", *args])
     assert exit_.value.code == 2
     assert message in capsys.readouterr().err
+
+
+def test_native_says_which_force_path_runs_and_why(monkeypatch, tmp_path):
+    from jaxgran.core import native
+
+    out = jaxgran("native")
+    expected = 0 if native.available() else 1
+    assert out.returncode == expected, out.stdout + out.stderr
+    assert out.stdout.startswith("jaxgran native: " + ("in use: " if expected == 0 else
+                                                       "not in use"))
+    monkeypatch.setenv("JAXGRAN_NATIVE", "off")
+    out = jaxgran("native")
+    assert out.returncode == 1
+    assert out.stdout.strip() == ("jaxgran native: not in use, the JAX contact law runs "
+                                  "instead: JAXGRAN_NATIVE=off")
+    monkeypatch.setenv("JAXGRAN_NATIVE", "require")
+    monkeypatch.setenv("CXX", str(tmp_path / "no-such-compiler"))
+    monkeypatch.setenv("JAXGRAN_CACHE_DIR", str(tmp_path / "cache"))  # no cached build
+    out = jaxgran("native")
+    assert out.returncode == 1 and "Traceback" not in out.stderr
+    assert "no C++ compiler found" in out.stdout

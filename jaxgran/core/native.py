@@ -195,6 +195,15 @@ def available() -> bool:
     return _load() is None
 
 
+def unavailable_reason() -> str | None:
+    """Why the JAX law runs instead of the kernel in this process (None: the kernel runs),
+    without the warning `available` gives; `JAXGRAN_NATIVE=require` still raises
+    `NativeBuildError`."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return _load()
+
+
 def _float_inputs(position, velocity, spin, spring, lists, system, params, dt):
     """The kernels' float operands, in their order: `position`, `velocity` `[N, 2]`, `spin`
     `[N]`, `spring` `[2, K]`, `radius_i`, `radius_j`, `m_eff`, `reduced_radius` `[K]`, the
