@@ -40,6 +40,7 @@ def main(argv=None):
     import jax
 
     import jaxgran as jg
+    jg.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran import analysis
 
     atoms = jg.read_data(args.packing)

@@ -36,6 +36,8 @@ import time
 import jax
 
 from jaxgran.core.contact import ContactParams
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran.engine import batch as batch_mod
 from jaxgran.engine import simulation as simulation_mod
 from jaxgran.engine.batch import simulate_batch, stack

@@ -21,6 +21,8 @@ import jax
 import numpy as np
 
 from jaxgran.batch import simulate_batch, stack
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran.contact import ContactParams
 from jaxgran.packing import random_insertion
 from jaxgran.simulation import simulate

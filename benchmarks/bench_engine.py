@@ -55,6 +55,7 @@ DUMBBELL_FRACTION = float(os.environ.get("JAXGRAN_BENCH_DUMBBELL_FRACTION", "0.5
 
 def atoms_for(h: float):
     import jaxgran
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 
     return jaxgran.lattice_atoms(2.0 * h, h, dumbbell_fraction=DUMBBELL_FRACTION,
                                  intruder_diameter=INTRUDER_DIAMETER, speed=0.05, spacing=1.0,
@@ -102,6 +103,7 @@ def load_or_make_dense(n_target: int, phi: float = 0.8):
     """The dense packing for a size (made once by benchmarks/dense_packing.py, then cached in
     benchmarks/data/, which git ignores). Returns (path, atoms, h)."""
     import jaxgran
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 
     path = os.path.join(HERE, "data", f"dense_{n_target}_phi{phi}.data")
     if not os.path.exists(path):
@@ -122,6 +124,7 @@ def worker(h, steps: int, warmup_steps: int) -> dict:
     import jax
 
     import jaxgran
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 
     atoms = jaxgran.read_data(h) if isinstance(h, str) else atoms_for(h)
     system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=V)

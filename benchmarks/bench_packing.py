@@ -21,6 +21,8 @@ import time
 import numpy as np
 
 from jaxgran import config as cfg
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import homogeneity
 from jaxgran.packing import generate, grain_area_fraction, overlaps, random_insertion
 

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxgran as jg
+jg.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, TYPE_WALL, AtomData
 from jaxgran.state import replace
 

@@ -18,6 +18,8 @@ import tempfile
 import numpy as np
 
 from jaxgran import config as cfg
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import experiment
 
 

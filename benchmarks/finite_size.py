@@ -17,6 +17,8 @@ import os
 import tempfile
 
 from jaxgran import config as cfg
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import experiment
 from jaxgran.compression import PackingError
 

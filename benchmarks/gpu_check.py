@@ -50,6 +50,7 @@ def collision_check() -> dict:
     import numpy as np
 
     import jaxgran as jg
+    jg.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran.lammps_data import AtomData
 
     d = 0.01
@@ -70,6 +71,7 @@ def step_rate(n_target: int, steps: int, dense: bool) -> dict:
     import numpy as np
 
     import jaxgran as jg
+    jg.setup()  # float64 and the cores: importing jaxgran does neither
 
     h = float(np.sqrt(n_target / DENSITY))
     if dense:
@@ -106,6 +108,7 @@ def batch_rate(n_target: int, batch: int, steps: int) -> dict:
     import numpy as np
 
     import jaxgran as jg
+    jg.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran.batch import simulate_batch, stack
 
     h = float(np.sqrt(n_target / DENSITY))
@@ -141,6 +144,7 @@ def main(argv=None):
     import jax
 
     import jaxgran  # noqa: F401  (float64)
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 
     device = jax.devices()[0]
     out = dict(date=datetime.date.today().isoformat(), device=str(device),

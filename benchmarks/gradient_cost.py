@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 
 import jaxgran as jg
+jg.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import config as cfg
 from jaxgran import experiment, forces, native
 from jaxgran import gradients as G

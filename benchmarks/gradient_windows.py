@@ -21,6 +21,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxgran import config as cfg
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import experiment
 from jaxgran import gradients as G
 from jaxgran.sensitivity import chunk_samples_for, gradient_lists

@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from jaxgran import config as cfg
+import jaxgran  # noqa: E402
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import experiment
 from jaxgran.lammps import LammpsModel, run_lammps
 from jaxgran.lammps_data import read_data

@@ -30,6 +30,7 @@ import numpy as np
 from bench_engine import DT, SAMPLE_EVERY, V, load_or_make_dense
 
 import jaxgran
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import forces, integrate, native
 from jaxgran import neighbors as nl
 from jaxgran.simulation import default_skin

@@ -14,6 +14,7 @@ import argparse
 import numpy as np
 
 import jaxgran as jg
+jg.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran.systems import squeezed_mixture
 from jaxgran.lammps import LammpsModel, run_lammps
 

@@ -41,6 +41,7 @@ from bench_engine import DT, V, atoms_for, choose_height
 from jax_md import partition
 
 import jaxgran
+jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
 from jaxgran import neighbors as nl
 from jaxgran.integrate import evaluate_forces, step
 from jaxgran.simulation import _rebuild, prepare

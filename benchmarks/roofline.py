@@ -130,6 +130,7 @@ def machine_limits(repeats=5):
 
 def step_costs(path, steps, repeats):
     import jaxgran
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran import simulation
     from jaxgran.integrate import step
 

@@ -65,6 +65,7 @@ def worker(source: str, steps: int) -> dict:
     import jax
 
     import jaxgran
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran import analysis
 
     atoms = jaxgran.read_data(source) if source.endswith(".data") else be.atoms_for(float(source))
@@ -112,6 +113,7 @@ def batch_rows(n_target: int, batches, steps: int) -> list[dict]:
     import numpy as np
 
     import jaxgran
+    jaxgran.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran.batch import simulate_batch, stack
 
     source, atoms, _, kind = configuration(n_target)
