@@ -5,6 +5,8 @@ the policy was factored out (transcribed below as the reference)."""
 import math
 import random
 
+import numpy as np
+
 import pytest
 
 from jaxgran.engine import chunks, simulation
@@ -163,3 +165,13 @@ def test_the_policy_makes_the_old_loops_decisions_on_random_runs():
         old, new = traces(speeds, total, chunk, rng.choice([0.5, 1.0]),
                           rng.random() < 0.3)
         assert new == old
+
+
+def test_a_member_gone_non_finite_does_not_hide_the_others_displacement():
+    # the batch loop's skin test takes the largest displacement over its members; a NaN
+    # member (retired by the finite check) must not turn that into NaN, which passes any test
+    from jaxgran.engine.batch import largest_move
+
+    assert largest_move(np.array([4.0e-6, np.nan, 9.0e-6, 1.0]), 3) == pytest.approx(3.0e-3)
+    assert largest_move(np.array([np.nan, np.inf]), 2) == 0.0
+    assert largest_move(np.array([2.5e-7, 1.0e-6]), 2) == math.sqrt(1.0e-6)  # as before

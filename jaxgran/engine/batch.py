@@ -128,6 +128,16 @@ def _batch_rebuild(template, states, systems, skin, lists):
     return new, springs
 
 
+def largest_move(moved_sq, n_members: int) -> float:
+    """The largest displacement since the last rebuild over the first `n_members` slots,
+    from their squares `[B]`, ignoring members whose displacement is not finite: those are
+    retired by the finite-position check, and a NaN must not hide the others' displacements
+    from the skin test (a NaN compares false with any threshold)."""
+    moved_sq = np.asarray(moved_sq)[:n_members]
+    finite = moved_sq[np.isfinite(moved_sq)]
+    return math.sqrt(float(finite.max())) if finite.size else 0.0
+
+
 @jax.jit
 def _all_finite(position):
     """[B] bool: every coordinate of the member finite."""
@@ -301,8 +311,7 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
         saved = s_states
         new_states, samples, moved_sq = _batch_chunk(s_states, s_systems, s_lists, s_params, dt,
                                                      n, capacity, sample_every, observe)
-        moved_sq = np.asarray(moved_sq)
-        moved = math.sqrt(float(moved_sq[: len(active)].max()))
+        moved = largest_move(moved_sq, len(active))
         # the square of the largest member's displacement, as this loop has always tested
         # it (`simulate` tests the squared value it gets; they may differ in the last bit)
         if policy.outran(moved * moved):
