@@ -175,3 +175,23 @@ def test_a_member_gone_non_finite_does_not_hide_the_others_displacement():
     assert largest_move(np.array([4.0e-6, np.nan, 9.0e-6, 1.0]), 3) == pytest.approx(3.0e-3)
     assert largest_move(np.array([np.nan, np.inf]), 2) == 0.0
     assert largest_move(np.array([2.5e-7, 1.0e-6]), 2) == math.sqrt(1.0e-6)  # as before
+
+
+def test_a_batch_outrunning_the_widest_skin_stops_its_members_with_the_reason_not_a_crash():
+    # two disks flying apart at 40 m/s move 8 mm per 100-step sample: more than any skin
+    # the policy may widen to, so the batch cannot keep its lists; each member must come back
+    # with that reason and its last good state (the scan layer then writes its row)
+    import jaxgran as jg
+    from jaxgran.engine.batch import simulate_batch, stack
+    from helpers import two_disks
+
+    atoms = two_disks(-80.0, gap=1e-3)
+    system, state, _ = jg.from_atoms(atoms, inertia="sphere")
+    params = jg.ContactParams()
+    results = simulate_batch(stack([state, state]), stack([system, system]),
+                             stack([params, params]), 2e-6, [400, 400], sample_every=100)
+    for result in results:
+        assert "sample more often" in result.error
+        assert int(result.state.step) == 0
+        assert np.array_equal(np.asarray(result.state.particles.position),
+                              np.asarray(state.particles.position))

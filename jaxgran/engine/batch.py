@@ -266,8 +266,11 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
     - `devices`: split the batch axis over these devices (default: all JAX sees). The batch
       is padded with copies of a member to a multiple of their number.
 
-    **Returns:** one `MemberResult` per member, in order. **Raises:** `PrecisionError` for
-    states that are not float64 (`jaxgran.setup()`).
+    **Returns:** one `MemberResult` per member, in order. A member that stopped early (its
+    guard, non-finite positions, or particles outrunning the widest skin, which stops every
+    member still running) has its `error` set, the samples it took and the last good state.
+    **Raises:** `PrecisionError` for states that are not float64 (`jaxgran.setup()`);
+    `SimulationError` for lists that reallocation cannot make large enough.
     """
     check_float64(states.particles.position, "simulate_batch")
     n_steps = np.asarray(n_steps, dtype=np.int64)
@@ -319,7 +322,14 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
             s_lists, s_states = _prepare(saved, s_systems, policy.skin, s_lists)
             next_try = policy.redo()
             if next_try is Next.GIVE_UP:
-                raise SimulationError(outrun_message(policy.skin, sample_every, moved))
+                # every member still running stops here with what it measured (as `simulate`
+                # keeps its samples in the SimulationError): the state before the chunk
+                message = outrun_message(policy.skin, sample_every, moved)
+                for slot, k in enumerate(active):
+                    results[k].state = _member(saved, slot)
+                    results[k].error = message
+                    results[k].wall_time_s = time.perf_counter() - t0
+                break
             if next_try is Next.WIDER:
                 # widen the skin, as `simulate` does (s_states holds saved's springs,
                 # moved into the slots of s_lists)
