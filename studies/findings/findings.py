@@ -261,11 +261,17 @@ def findings(points: list[dict]) -> list[dict]:
                                 dict(dumbbell_fraction=f, mu=0.0))) for f in fractions]
     paired = [r for r in paired if r[3] > 0]
     text = "; ".join(f"fraction {f:g}: {_pm(r, e)} ({n} seeds, paired)" for f, r, e, n in paired)
-    ok = None
+    verdict = "open"
     if len(paired) == 3:
-        ok = paired[0][1] < paired[-1][1] and paired[0][1] > 1
+        disks, dumbbells = paired[0][1], paired[-1][1]
+        rises = disks > 1 and dumbbells - 2 * paired[-1][2] > disks + 2 * paired[0][2]
+        # the magnitudes: within a factor 1.5 of the paper's 3x and 9x
+        close = 2 <= disks <= 4.5 and 6 <= dumbbells <= 13.5
+        verdict = ("reproduced" if rises and close else
+                   "partly: the rise from disks to dumbbells, not the paper's 3x and 9x"
+                   if rises else "not reproduced")
     out.append(dict(number=4, paper="frictional drag 3x (disks) to 9x (dumbbells) the "
-                    "frictionless", measured=text or "not measured", verdict=_verdict(ok)))
+                    "frictionless", measured=text or "not measured", verdict=verdict))
 
     low, high = stat(points, phi=0.43), stat(points, phi=0.77)
     r5 = ratio(high, low) if low[2] and high[2] else (math.nan, math.nan)
@@ -289,11 +295,15 @@ def findings(points: list[dict]) -> list[dict]:
                       phi=trend(points, quantity, "phi", phis),
                       D=trend(points, quantity, "diameter", diameters))
         measured = "; ".join(_trend_text(t, axis) for axis, t in trends.items())
-        verdicts = [t["verdict"] == "rises" for t in trends.values() if t["rows"]]
+        verdicts = [t["verdict"] == "rises" for t in trends.values()
+                    if t["verdict"] != "not measured"]
         ok = None if len(verdicts) < 4 else all(verdicts)
-        if len(verdicts) == 4 and not ok and any(verdicts):
-            risen = [a for a, t in trends.items() if t["verdict"] == "rises"]
+        risen = [a for a, t in trends.items() if t["verdict"] == "rises"]
+        if len(verdicts) == 4 and not ok and risen:
             verdict = "partly: rises with " + ", ".join(risen)
+        elif verdicts and len(verdicts) < 4:
+            verdict = ("open; so far rises with " + ", ".join(risen) if risen
+                       else "open; no rise so far")
         else:
             verdict = _verdict(ok)
         out.append(dict(number=number, paper=f"{name} rises with V, dumbbell fraction "
