@@ -416,6 +416,7 @@ def draw_trends(points: list[dict], path: Path) -> Path:
             if axis == "dumbbell_fraction":
                 _errorbar(ax, points, axis, values, quantity, mu=0.0, label="mu = 0")
                 ax.legend(fontsize=7)
+                ax.set_yscale("log")  # friction spreads the fractions over 30x
             if axis == "diameter" and quantity == "drag":
                 twin = ax.twinx()
                 rows = [(d, stat(points, diameter=d)) for d in values]
@@ -466,11 +467,14 @@ def draw_run_figures(points: list[dict], folder: Path) -> list[Path]:
             label = f"dumbbells {fraction:g}, seed {m['seed']}"
             line = draw_profile(profile, m["analysis"], label=label, fit=False)
             line.set_color(f"C{k}")
+            before = len(pdf.get_lines())
             draw_pdf(pdf, m["analysis"], label=label)
-            pdf.get_lines()[-1].set_color(f"C{k}")
+            for line in pdf.get_lines()[before:]:
+                line.set_color(f"C{k}")
+            before = [len(ax.get_lines()) for ax in angular]
             draw_angular(angular, m["analysis"], label=label)
-            for ax in angular:
-                ax.get_lines()[-1].set_color(f"C{k}")
+            for ax, n in zip(angular, before, strict=True):
+                ax.get_lines()[n].set_color(f"C{k}")  # the data line (guides follow it)
     for figure, ax, name in ((fig, profile, "fig4_stress_profile.png"),
                              (fig_pdf, pdf, "fig5_stress_pdf.png"),
                              (fig_ang, angular[0], "fig6_angular.png")):
