@@ -7,6 +7,7 @@
 #   OUT/ladder/     walls at +-0.3 m (phi 0.80, 0.82, 3 seeds) and +-0.6 m (3 seeds), mu = 0.5
 #   OUT/stiffness/  one jamming box with k_n, k_t x0.1 and x10 (stiffness.sh)
 #   OUT/variants/   the smallest box without friction, and at dumbbell fractions 0 and 1
+#   OUT/variants_h0.6/  walls at +-0.6 m at dumbbell fractions 0 and 1
 #   OUT/large/      walls at +-1.2 m: run_large.sh, beside this one on the other core
 #
 # Extra arguments go to every `jaxgran sweep` (e.g. --jobs 2: two members side by side).
@@ -21,3 +22,4 @@ OUT="$out" bash "$here/stiffness.sh" "$@"
 python -m jaxgran.cli sweep "$c/h0.3.toml" "$c/h0.6.toml" --out "$out/ladder" "$@"
 python -m jaxgran.cli sweep "$c/h0.3.toml" "$c/h0.6.toml" "$c/h0.6_seeds.toml" --out "$out/ladder" "$@"
 python -m jaxgran.cli sweep "$c/h0.3_mu0.toml" "$c/h0.3_dumbbells.toml" --out "$out/variants" "$@"
+python -m jaxgran.cli sweep "$c/h0.6_dumbbells.toml" --out "$out/variants_h0.6" "$@"
