@@ -101,3 +101,64 @@ def test_on_chunk_hook_records_the_compression_and_changes_nothing():
     # each chunk's max_overlap is the one measured before the next chunk
     np.testing.assert_allclose([s["max_overlap"] for s in seen[1:]],
                                [s["overlap_now"] for s in seen[:-1]], rtol=1e-12, atol=1e-15)
+
+
+class _Killed(Exception):
+    """Stands for the process being killed part way."""
+
+
+@pytest.mark.parametrize("phase", ["compression", "relaxation"])
+def test_a_compression_killed_part_way_resumes_to_the_same_packing(phase, tmp_path):
+    from jaxgran.compression import Protocol
+
+    loose = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=0)
+    # a short compression (0.12 -> 0.1 m in ~1 900 steps) and relaxation chunks of 200 steps
+    protocol = Protocol(strain_rate=50.0, relax_chunk=200, ke_per_grain=1e-16)
+    plain, plain_report = compress(loose, 0.1, protocol)
+    folder = tmp_path / "partial"
+    calls = []
+
+    def kill(state, system, lists, params, info):
+        calls.append(info["steps"])
+        if phase == "compression" and len(calls) == 12:  # after the checkpoint at 1 000
+            raise _Killed
+
+    def kill_in_relaxation(text):
+        if phase == "relaxation" and text.startswith("relaxation: 600 steps"):
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        compress(loose, 0.1, protocol, on_chunk=kill, progress=kill_in_relaxation,
+                 checkpoint=folder, checkpoint_every=500)
+    assert (folder / "checkpoint.npz").exists()
+    messages = []
+    resumed, report = compress(loose, 0.1, protocol, progress=messages.append,
+                               checkpoint=folder, checkpoint_every=500)
+    assert messages[0].startswith("packing resumed from")
+    assert ("(relax)" in messages[0]) == (phase == "relaxation")
+    for name in ("position", "velocity", "omega"):
+        np.testing.assert_array_equal(getattr(resumed, name), getattr(plain, name))
+    for key in ("steps", "compression_steps", "relax_steps", "rebuilds", "kinetic_energy"):
+        assert report[key] == plain_report[key], key
+    assert not folder.exists()  # removed once the packing is done
+
+
+def test_a_checkpoint_of_another_compression_is_not_resumed(tmp_path):
+    from jaxgran.compression import Protocol
+
+    protocol = Protocol(strain_rate=50.0)
+    first = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=0)
+    other = random_insertion(0.2, 0.12, 0.45, 0.5, intruder_diameter=0.03, seed=1)
+    folder = tmp_path / "partial"
+
+    def kill(state, system, lists, params, info):
+        if info["steps"] >= 1000:
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        compress(first, 0.1, protocol, on_chunk=kill, checkpoint=folder, checkpoint_every=500)
+    messages = []
+    resumed, _ = compress(other, 0.1, protocol, progress=messages.append, checkpoint=folder)
+    plain, _ = compress(other, 0.1, protocol)
+    assert not any(m.startswith("packing resumed") for m in messages)
+    np.testing.assert_array_equal(resumed.position, plain.position)

@@ -38,8 +38,12 @@ the kinetic energy reached.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import math
+import shutil
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +59,7 @@ from ..core.neighbors import max_displacement_sq
 from ..engine.chunks import ChunkPolicy, Next
 from ..engine.simulation import default_skin, evaluate, prepare, simulate
 from ..core.state import State, System, kinetic_energy, replace
+from ..io.run_folder import RunError, load_checkpoint, save_checkpoint
 from ..io.systems import WALL_DIAMETER, from_atoms, to_atoms
 
 #: the paper's relaxation threshold, 1e-9 J for 188 000 grains, per grain
@@ -173,9 +178,41 @@ def packing_atoms(state: State, system: System, layout, template: AtomData, h: f
                             image=None)
 
 
+#: steps between two checkpoints of a compression given a checkpoint folder
+CHECKPOINT_EVERY = 20_000
+
+
+def _fingerprint(atoms: AtomData, h: float, protocol: Protocol, params: ContactParams,
+                 areal_density: float, inertia: str) -> str:
+    """What a compression's result depends on: its loose packing and its knobs. A checkpoint
+    of another fingerprint is not resumed."""
+    digest = hashlib.sha256()
+    for array in (atoms.ids, atoms.types, atoms.molecule, atoms.position, atoms.diameter,
+                  atoms.velocity, atoms.omega):
+        digest.update(np.ascontiguousarray(array).tobytes())
+    knobs = dict(h=h, box=list(atoms.box), protocol=dataclasses.asdict(protocol),
+                 params={k: float(v) for k, v in dataclasses.asdict(params).items()},
+                 areal_density=areal_density, inertia=inertia)
+    digest.update(json.dumps(knobs, sort_keys=True).encode())
+    return digest.hexdigest()
+
+
+def _resume(folder: Path | None, fingerprint: str, template: State, system: System):
+    """`(state, lists, bookkeeping)` of a compression checkpoint in `folder`, or None when
+    there is none of this compression (or it cannot be read: the compression starts over)."""
+    if folder is None or not (folder / "checkpoint.npz").exists():
+        return None
+    try:
+        state, lists, info = load_checkpoint(folder, template, system)
+    except (RunError, OSError, ValueError, KeyError):
+        return None
+    return (state, lists, info) if info.get("fingerprint") == fingerprint else None
+
+
 def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
              contact: ContactParams | None = None, areal_density: float = rigid.AREAL_DENSITY,
-             inertia: str = rigid.INERTIA, progress=None, on_chunk=None):
+             inertia: str = rigid.INERTIA, progress=None, on_chunk=None,
+             checkpoint: str | Path | None = None, checkpoint_every: int = CHECKPOINT_EVERY):
     """Compress a packing with walls at `+-h0` (from its box) to walls at `+-h`, then relax.
 
     The channel shrinks continuously at `strain_rate` in chunks of `stage_steps` steps
@@ -196,6 +233,13 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
       `info` is a dict: `steps`, `phi` (eq. (3) at the current gap), `h` (current wall
       position), `compressed` (False for a paused chunk), `max_overlap` and `kinetic_energy`
       (as measured before the chunk). Its return value is ignored; it changes nothing.
+    - `checkpoint`: a folder for `checkpoint.npz` (state, lists and the loop's bookkeeping,
+      written atomically about every `checkpoint_every` steps and after every relaxation
+      chunk). A compression killed part way continues from its last checkpoint when called
+      again with the same arguments, to the same packing bit for bit as an uninterrupted
+      one; a checkpoint of other inputs (`_fingerprint`) is ignored. The folder is removed
+      when the packing is done. `on_chunk` is not called again for the chunks before the
+      checkpoint.
 
     **Returns:** `(atoms, report)`: the relaxed packing in a box of walls at `+-h`, and a dict
     (`steps`, `compression_steps`, `relax_steps`, `kinetic_energy`, `threshold`,
@@ -244,7 +288,37 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     # and the lists are rebuilt after every chunk (the scaling moves every grain)
     policy = ChunkPolicy(protocol.stage_steps, skin, max_skin=skin, rebuild_every_chunk=True)
     per_step = math.exp(-protocol.strain_rate * dt)
-    while half_gap > target * (1 + 1e-12):
+
+    folder = None if checkpoint is None else Path(checkpoint)
+    fingerprint = _fingerprint(atoms, h, protocol, params, areal_density, inertia)
+    phase, first, compression_steps, earlier_s = "compress", True, None, 0.0
+    resumed = _resume(folder, fingerprint, state, system)
+    if resumed is not None:
+        state, lists, book = resumed
+        half_gap, steps, stage = book["half_gap"], book["steps"], book["stage"]
+        rebuilds, stuck, phase, first = (book["rebuilds"], book["stuck"], book["phase"],
+                                         book["first"])
+        compression_steps, earlier_s = book["compression_steps"], book["wall_time_s"]
+        overlap, energy = book["overlap"], book["energy"]
+        policy = ChunkPolicy(**book["policy"])
+        if progress is not None:
+            progress(f"packing resumed from {folder / 'checkpoint.npz'} at step {steps} "
+                     f"({phase})")
+    saved_at = steps
+
+    def save(phase_now: str) -> None:
+        nonlocal saved_at
+        saved_at = steps
+        folder.mkdir(parents=True, exist_ok=True)
+        save_checkpoint(folder, state, lists, dict(
+            fingerprint=fingerprint, steps_done=int(state.step), skin=skin,
+            n_grains=n_grains, half_gap=half_gap, steps=steps, stage=stage,
+            rebuilds=rebuilds, stuck=stuck, phase=phase_now, first=first,
+            compression_steps=compression_steps, overlap=overlap, energy=energy,
+            policy=dataclasses.asdict(policy),
+            wall_time_s=earlier_s + time.perf_counter() - t0))
+
+    while phase == "compress" and half_gap > target * (1 + 1e-12):
         if steps >= protocol.max_steps:
             give_up("compression did not reach the target gap")
         overlap, energy = (float(v) for v in _status(state, system, lists))
@@ -293,12 +367,15 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         if progress is not None and stage % 100 == 0:
             progress(f"compression: {steps} steps, walls at +-{half_gap + 0.5 * w:.4f} m, "
                      f"largest overlap {overlap:.2g}, kinetic energy {energy:.2g} J")
-    half_gap = target
-    state = _place_walls(state, system, h)  # exactly at +-h (the scalings leave round-off)
-    compression_steps = steps
+        if folder is not None and steps - saved_at >= checkpoint_every:
+            save("compress")
     threshold = protocol.ke_per_grain * n_grains
-    overlap, energy = (float(v) for v in _status(state, system, lists))
-    first = True
+    if phase == "compress":
+        half_gap = target
+        state = _place_walls(state, system, h)  # exactly at +-h (the scalings leave round-off)
+        compression_steps = steps
+        overlap, energy = (float(v) for v in _status(state, system, lists))
+        phase = "relax"
     while energy >= threshold:
         if steps >= protocol.max_steps:
             give_up(f"relaxation did not bring the kinetic energy below {threshold:.3g} J "
@@ -307,6 +384,8 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         first = False
         rebuilds += n_builds
         steps += relax_chunk
+        if folder is not None:
+            save("relax")
         if progress is not None:
             progress(f"relaxation: {steps - compression_steps} steps, kinetic energy "
                      f"{energy:.3g} J (threshold {threshold:.3g} J)")
@@ -315,5 +394,7 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
                   relax_steps=steps - compression_steps, kinetic_energy=energy,
                   threshold=threshold, max_overlap=overlap,
                   wall_speed=protocol.strain_rate * target, rebuilds=rebuilds,
-                  wall_time_s=time.perf_counter() - t0)
+                  wall_time_s=earlier_s + time.perf_counter() - t0)
+    if folder is not None:
+        shutil.rmtree(folder, ignore_errors=True)
     return out, report
