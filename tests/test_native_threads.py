@@ -192,3 +192,31 @@ def test_two_threads_split_in_two_and_repeat_bit_for_bit():
         assert first[key] == second[key], key  # deterministic across runs
     # one thread and two agree to rounding (the sums' order), 300 steps on
     np.testing.assert_allclose(first["position"], serial["position"], rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("pieces", [2, 3])
+def test_pieces_do_not_depend_on_the_list_capacity(crowded, split_small, pieces):
+    # a scan's members share one capacity, grown by any member's overflow: the same pairs
+    # in a longer list must give the same bits, or a member's result would depend on the
+    # others in its batch
+    from jaxgran.core import neighbors as nl
+
+    system, state, lists = crowded
+    skin = default_skin(system)
+    split_small(pieces)
+    got = []
+    for capacity in (512, 640, 1024):
+        longer = nl.rebuild(nl.allocate(state, system, skin, pair_capacity=capacity), state,
+                            system, skin)
+        springs = nl.carry_springs(lists, longer, state.springs)
+        p = state.particles
+        args = (p.position, p.velocity, p.spin, springs.grain, longer, system, FRICTIONAL, DT)
+        force, torque, spring = _forces(args, True)
+        got.append((force, torque, spring[:, :512]))
+        cotangent = (np.ones_like(force), np.ones_like(torque), np.zeros_like(spring))
+        # the per-particle and parameter cotangents (per-slot ones follow the capacity)
+        got[-1] += tuple(g for g in _vjp(args, cotangent) if g.ndim == 0
+                         or g.shape[-1] != capacity)
+    for other in got[1:]:
+        for a, b in zip(got[0], other, strict=True):
+            assert np.array_equal(a, b)

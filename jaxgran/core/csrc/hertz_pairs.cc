@@ -43,20 +43,35 @@ namespace {
 
 // How a loop over K slots is cut into pieces: piece p holds [begin(p), end(p)), boundaries
 // on multiples of 64 slots (the half list's alignment: whole cache lines, and the same
-// vectorized body for every piece).
+// vectorized body for every piece). The cuts are placed within the first `total` slots (the
+// filled ones: `filled_end`) and the last piece also takes the empty tail up to `slots`, so
+// that the split, and with it every bit of the result, does not depend on the list's
+// capacity (a scan's members share one, grown by any member's overflow).
 struct Split {
-  int64_t pieces, size, total;
+  int64_t pieces, size, total, slots;
   int64_t begin(int64_t p) const { return std::min(total, p * size); }
-  int64_t end(int64_t p) const { return std::min(total, (p + 1) * size); }
+  int64_t end(int64_t p) const {
+    return p == pieces - 1 ? slots : std::min(total, (p + 1) * size);
+  }
 };
 
-// `requested` pieces (0: one per thread of the pool), at most one per `min_slots` slots.
-Split split_slots(int64_t total, int64_t pool_threads, int64_t requested, int64_t min_slots) {
+// `requested` pieces (0: one per thread of the pool), at most one per `min_slots` of the
+// `total` filled slots, over `slots` slots in all.
+Split split_slots(int64_t total, int64_t slots, int64_t pool_threads, int64_t requested,
+                  int64_t min_slots) {
   int64_t pieces = requested > 0 ? requested : std::max<int64_t>(1, pool_threads);
   pieces = std::min(pieces, std::max<int64_t>(1, total / std::max<int64_t>(1, min_slots)));
   const int64_t align = 64;
   const int64_t size = ((total + pieces - 1) / pieces + align - 1) / align * align;
-  return Split{pieces, std::max<int64_t>(size, 1), total};
+  return Split{pieces, std::max<int64_t>(size, 1), total, slots};
+}
+
+// One past the last slot that holds a pair (both indices particles, as `law_loop` reads
+// them): the filled part of a list, whatever its capacity.
+int64_t filled_end(const int32_t* pi, const int32_t* pj, int64_t n, int64_t k_total) {
+  int64_t k = k_total;
+  while (k > 0 && !(pi[k - 1] >= 0 && pi[k - 1] < n && pj[k - 1] >= 0 && pj[k - 1] < n)) --k;
+  return k;
 }
 
 // Runs body(p) for p in [0, count): the calling thread and up to count - 1 tasks on XLA's
@@ -324,8 +339,11 @@ ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
   const int64_t n_mobile = radius.dimensions().back();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const int64_t batch = spin.element_count() / n;
-  const Split split = split_slots(k_total, pool.num_threads(), pieces, min_slots);
   for (int64_t b = 0; b < batch; ++b) {
+    const int32_t* pi = pair_i.typed_data() + b * k_total;
+    const int32_t* pj = pair_j.typed_data() + b * k_total;
+    const Split split = split_slots(filled_end(pi, pj, n, k_total), k_total, pool.num_threads(),
+                                    pieces, min_slots);
     grain_forces_one(position.typed_data() + b * 2 * n, velocity.typed_data() + b * 2 * n,
                      spin.typed_data() + b * n, spring.typed_data() + b * 2 * k_total,
                      pair_i.typed_data() + b * k_total, pair_j.typed_data() + b * k_total,
@@ -837,9 +855,11 @@ ffi::Error GrainForcesVjpImpl(ffi::ThreadPool pool,
   const int64_t n_mobile = radius.dimensions().back();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const int64_t batch = spin.element_count() / n;
-  const Split split = split_slots(k_total, pool.num_threads(), pieces, min_slots);
   for (int64_t b = 0; b < batch; ++b) {
     const int64_t bn = b * n, bk = b * k_total, bm = b * n_mobile;
+    const Split split = split_slots(
+        filled_end(pair_i.typed_data() + bk, pair_j.typed_data() + bk, n, k_total), k_total,
+        pool.num_threads(), pieces, min_slots);
     grain_forces_vjp_one(
         position.typed_data() + 2 * bn, velocity.typed_data() + 2 * bn, spin.typed_data() + bn,
         spring.typed_data() + 2 * bk, pair_i.typed_data() + bk, pair_j.typed_data() + bk,
@@ -983,7 +1003,7 @@ ffi::Error HalfListImpl(ffi::ThreadPool pool,
   const int64_t n = radius.dimensions().back();
   const int64_t capacity = pair_i->dimensions().back();
   const int64_t batch = n > 0 ? radius.element_count() / n : 0;
-  const int64_t row_pieces = split_slots(n, pool.num_threads(), pieces, min_rows).pieces;
+  const int64_t row_pieces = split_slots(n, n, pool.num_threads(), pieces, min_rows).pieces;
   for (int64_t b = 0; b < batch; ++b) {
     half_list_one(position.typed_data() + b * 2 * n, radius.typed_data() + b * n,
                   scalars.typed_data() + b * 5, pair_i->typed_data() + b * capacity,
