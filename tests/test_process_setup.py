@@ -84,3 +84,32 @@ def test_the_command_makes_the_setup_and_refuses_a_bad_core_count_in_one_line(tm
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("jaxgran pack: JAXGRAN_CPU_THREADS must be")
+
+
+def test_a_float64_numpy_state_is_refused_while_jax_is_in_float32_mode():
+    # a state read back as NumPy float64 arrays passes a dtype check, but JAX would compute
+    # with it in float32: refused, as the coarse-graining of NumPy arrays is
+    code = textwrap.dedent("""
+        import jax, numpy as np, jaxgran as jg
+        from jaxgran.analysis import coarse_graining as cg
+        jg.setup()
+        atoms = jg.lattice_atoms(lx=0.1, h=0.05, speed=0.05, seed=1)
+        system, state, _ = jg.from_atoms(atoms, intruder_velocity=0.1)
+        state = jax.tree_util.tree_map(np.asarray, state)
+        jax.config.update("jax_enable_x64", False)
+        for call in (lambda: jg.simulate(state, system, jg.ContactParams(), 2e-6, 10),
+                     lambda: cg.density_fields(cg.PointGrid(0.05, 0.01, 5), np.zeros(2),
+                                               np.zeros((3, 2)), np.ones(3), np.zeros((3, 2)),
+                                               0.01)):
+            try:
+                call()
+                print("ran")
+            except jg.PrecisionError as err:
+                print("refused:", str(err).splitlines()[0][:60])
+    """)
+    proc = _python(code)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stdout.strip().splitlines()
+    assert len(lines) == 2
+    assert lines[0].startswith("refused: simulate: JAX is in float32 mode; jaxgran needs")
+    assert lines[1].startswith("refused: coarse_graining.density_fields: JAX is in float32")

@@ -43,8 +43,9 @@ from ..core.observables import largest_overlap
 from .stress import pressure_like, stress_from_virial, virial_from_contacts
 from .stress_profile import decline_slope, profile_centres, strip_profile
 
-__all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "force_network",
-           "frame_fields", "observer", "reduce_samples", "sample_analyses", "summary_keys"]
+__all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "field_spec",
+           "force_network", "frame_fields", "observer", "reduce_samples", "sample_analyses",
+           "spec", "summary_keys"]
 
 #: per-sample keys of the analyses (beyond `timeseries.csv`'s columns), kept in `samples.npz`
 SAMPLE_KEYS = ("step", "intruder_stress", "profile_sum", "profile_count", "grain_stress_mean",

@@ -51,6 +51,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.scipy.special import erfc
 
+from ..process.precision import require_x64
+
 __all__ = [
     "Grid",
     "PointGrid",
@@ -332,6 +334,7 @@ def density_fields(grid: PointGrid, origin, position, radius, velocity, width, c
     **Returns:** dict with `area_fraction` `[m, n]` (`phi`) and `momentum` `[m, n, 2]`
     (`sum_i A_i v_i W_c`; the velocity field is `momentum / area_fraction`).
     """
+    require_x64("coarse_graining.density_fields")  # NumPy float64 inputs would run in float32
     position = jnp.asarray(position)
     dtype = position.dtype
     if mask is None:
@@ -381,6 +384,7 @@ def stress_field(grid: PointGrid, origin, x_i, branch, force, width, cutoff=3.0,
     **Returns:** dict with `stress` `[m, n, 2, 2]` and `too_long` (int32 scalar: the number of
     counted slots with a nonzero force and `|branch| > max_branch`).
     """
+    require_x64("coarse_graining.stress_field")  # NumPy float64 inputs would run in float32
     if max_branch is None:
         max_branch = 2.0 * width
     x_i = jnp.asarray(x_i)

@@ -56,6 +56,7 @@ class RunInfo:
 def evaluate(state, system, lists, params, dt, update_spring):
     """`integrate.evaluate_forces`, jitted: the forces of `state` without a step (with
     `update_spring=False`, LAMMPS's `setup`)."""
+    check_float64(state.particles.position, "evaluate")  # at trace time
     return evaluate_forces(state, system, lists, params, dt, update_spring)
 
 
@@ -94,6 +95,7 @@ def prepare(state: State, system: System, skin: float, lists=None):
 
     **Returns:** `(lists, state, reallocations)`.
     """
+    check_float64(state.particles.position, "prepare")
     reallocations = 0
     if lists is None:
         # allocate builds the lists at these positions already: no rebuild needed

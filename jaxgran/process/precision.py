@@ -68,3 +68,6 @@ def check_float64(array, where: str) -> None:
     dtype = np.dtype(array.dtype)
     if dtype != np.float64:
         raise PrecisionError(f"{where} got a {dtype} state; {FIX}")
+    # a float64 NumPy state (read back from a file, say) would still be computed in float32
+    # with JAX in float32 mode
+    require_x64(where)

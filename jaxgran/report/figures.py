@@ -264,7 +264,8 @@ def _force_chains(folder: Path, view: RunView) -> Path:
     return _save(fig, folder / "force_chains.png")
 
 
-def run_figures(folder: str | Path, view: RunView | dict | None = None) -> list[Path]:
+def run_figures(folder: str | Path, view: RunView | dict | None = None, *,
+                config: dict | None = None) -> list[Path]:
     """Every figure a run folder's files allow (see the module docstring).
 
     **Arguments:** the run `folder`; its `view` (`RunView`: the study layer passes one made
@@ -272,10 +273,13 @@ def run_figures(folder: str | Path, view: RunView | dict | None = None) -> list[
     resolved config dict is taken too (`RunView.from_config`); default: the folder's
     `config.toml` as it is.
 
+    `config=` is the old name of `view`, kept for callers that pass it by keyword.
+
     **Returns:** the files written."""
     import tomllib
 
     folder = Path(folder)
+    view = config if view is None else view
     if view is None:
         view = tomllib.loads((folder / "config.toml").read_text())
     if isinstance(view, dict):

@@ -110,7 +110,8 @@ def analysis_spec(config: dict) -> AnalysisSpec:
     profile_bin = a.get("profile_bin") or config["grains"]["disk_diameter"]
     return AnalysisSpec(angle_bin=float(a["angle_bin"]), profile_bin=float(profile_bin),
                         profile_bins=max(1, math.ceil(a["profile_length"] / profile_bin - 1e-9)),
-                        pdf_bins=int(a["pdf_bins"]))
+                        # a config resolved before pdf_bins existed has none
+                        pdf_bins=int(a.get("pdf_bins", AnalysisSpec.pdf_bins)))
 
 
 def field_spec(config: dict) -> FieldSpec | None:
