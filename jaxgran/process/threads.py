@@ -3,18 +3,16 @@ its CPU backend.
 
 XLA sizes its thread pool from the cores the process may run on when the backend is created
 (the first computation), and there is no other switch for it (jax-ml/jax#1539: "setting the
-task affinity map is the correct way to limit JAX's CPU usage"). On small systems the second
-core costs more than it gives: on this project's 2-core CPU the dense N = 1 949 step took
-146 us on one core and 197 us on two, N = 8 132 about the same either way, and only from
-N ~ 30 000 do two cores win (benchmarks/RESULTS.md). Two one-core runs side by side then do
-twice the work of one two-core run.
+task affinity map is the correct way to limit JAX's CPU usage"). The native kernels split
+their work over that pool (`core/native.py`); below `SINGLE_CORE_BELOW` atoms the second core
+gave nothing on this project's 2-core CPU (benchmarks/RESULTS.md, "A parallel native step"),
+so two one-core runs side by side then do twice the work of one two-core run.
 
-`JAXGRAN_CPU_THREADS=N` in the environment, read when jaxgran is imported (before it imports
-jax-md, whose import runs JAX's first computation), restricts the process to N of its allowed
-cores, the first ones no other jaxgran process has claimed (`_claim_cores`), so that runs
-started side by side get a core each: `JAXGRAN_CPU_THREADS=1 jaxgran run config.toml`. There
-is no command-line flag: the package is imported, and the backend made, before a flag could
-be parsed.
+`JAXGRAN_CPU_THREADS=N` in the environment, read by `jaxgran.setup()` (which the command calls
+before anything is computed; a script calls it first), restricts the process to N of its
+allowed cores, the first ones no other jaxgran process has claimed (`_claim_cores`), so that
+runs started side by side get a core each: `JAXGRAN_CPU_THREADS=1 jaxgran run config.toml`.
+Without it the command chooses by the system's size (`choose_for`).
 """
 
 from __future__ import annotations
