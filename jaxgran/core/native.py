@@ -7,9 +7,9 @@ over the pair slots, one per output and per square root or division, and each re
 gathered inputs; the roofline put the step at ~2.7 kB of memory traffic per particle-step
 against a ~0.5 kB minimum (benchmarks/RESULTS.md). The C++ loop reads each pair's inputs once
 into per-slot results, then scatters them into the particles, in pieces over XLA's thread
-pool (each piece into its own buffer, summed in piece order: `hertz_pairs.cc`, "Threads"). The rebuild
-was jax-md's `update` (57 ms of a 65 ms rebuild at N = 33 122), a quarter of a run once the
-forces were native; the cell list in C++ gives the same pair set.
+pool (each piece into its own buffer, summed in piece order: `hertz_pairs.cc`, "Threads").
+The rebuild was jax-md's `update` (57 ms of a 65 ms rebuild at N = 33 122), a quarter of a run
+once the forces were native; the cell list in C++ gives the same pair set.
 
 The gradient: `grain_forces_vjp` is the forward kernel's vjp, derived by hand and written in
 the same C++ style (each pair's forward recomputed, then its adjoint); `forces.grain_forces`
