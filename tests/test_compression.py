@@ -162,3 +162,24 @@ def test_a_checkpoint_of_another_compression_is_not_resumed(tmp_path):
     plain, _ = compress(other, 0.1, protocol)
     assert not any(m.startswith("packing resumed") for m in messages)
     np.testing.assert_array_equal(resumed.position, plain.position)
+
+
+def test_a_packing_killed_in_its_relaxation_continues_from_the_store(tmp_path):
+    from jaxgran.packing import make_packing
+
+    config, plain, _ = dense()
+    config = cfg.load(overrides=SMALL + ["system.dumbbell_fraction=0.5",
+                                         f'packing.store="{tmp_path}"'])
+
+    def kill(text):
+        if text.startswith("relaxation:"):
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        make_packing(config, progress=kill)
+    assert len(list(tmp_path.glob("*.seed2.partial/checkpoint.npz"))) == 1
+    messages = []
+    atoms, record = make_packing(config, progress=messages.append)
+    assert any(m.startswith("packing resumed from") for m in messages)
+    np.testing.assert_array_equal(atoms.position, plain.position)
+    assert not record["from_store"] and not list(tmp_path.glob("*.partial"))

@@ -310,7 +310,7 @@ def protocol_of(spec: PackingSpec | dict):
     return as_spec(spec).protocol
 
 
-def generate(spec: PackingSpec | dict, seed: int, progress=None):
+def generate(spec: PackingSpec | dict, seed: int, progress=None, checkpoint=None):
     """One packing of a spec (or resolved config) with a given seed, without the homogeneity
     check.
 
@@ -320,7 +320,8 @@ def generate(spec: PackingSpec | dict, seed: int, progress=None):
 
     **Arguments:** `spec`: a `PackingSpec` or a resolved config dict; `seed`: the insertion's
     random seed (it replaces `spec.seed`: retries use the next ones); `progress`: None or a
-    callable taking a message.
+    callable taking a message; `checkpoint`: None or a folder where the compression keeps a
+    checkpoint to continue from when killed (`compression.compress`).
 
     **Returns:** `(atoms, report)`.
     """
@@ -344,7 +345,7 @@ def generate(spec: PackingSpec | dict, seed: int, progress=None):
     contact = ContactParams(kn=spec.kn, kt=spec.kt, gamma_n=spec.gamma_n, gamma_t=spec.gamma_t)
     atoms, report = compress(loose, h, spec.protocol, contact,
                              areal_density=spec.areal_density, inertia=spec.inertia,
-                             progress=progress)
+                             progress=progress, checkpoint=checkpoint)
     report.update(method="insertion + compression", insertion_h=h0,
                   insertion_time_s=insertion_time,
                   wall_time_s=time.perf_counter() - t0)
@@ -374,9 +375,14 @@ def make_packing(spec: PackingSpec | dict, progress=None, use_store: bool = True
             atoms, record = found
             return atoms, dict(record, from_store=True)
     failures = []
+    partial = store.store_folder(spec) if use_store else None
     for attempt in range(spec.retries + 1):
         seed = spec.seed + attempt
-        atoms, report = generate(spec, seed, progress)
+        # a compression killed part way (a session cut off, a machine taken away) continues
+        # from its checkpoint in the store when the same packing is asked for again
+        checkpoint = (None if partial is None
+                      else partial / f"{store.packing_key(spec)}.seed{seed}.partial")
+        atoms, report = generate(spec, seed, progress, checkpoint)
         check = homogeneity.check(atoms, spec.h, cell=spec.homogeneity_cell,
                                   band=spec.homogeneity_band,
                                   wall_margin=spec.homogeneity_margin,

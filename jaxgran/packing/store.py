@@ -13,6 +13,9 @@ Each entry is two files in the store folder, written atomically:
   LAMMPS and jaxgran;
 - `<key>.json`: the parameters, the requested and the used seed (a retry uses the next seed),
   the code versions, the protocol's report and the homogeneity check.
+
+While one is being made, `<key>.seed<N>.partial/` holds its compression's checkpoint
+(`compression.compress`; docs/packing.md, "The store").
 """
 
 from __future__ import annotations
