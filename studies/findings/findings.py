@@ -278,16 +278,23 @@ def findings(points: list[dict]) -> list[dict]:
     out.append(dict(number=5, paper="drag at phi = 0.82 about 10x drag at 0.43",
                     measured=(f"drag(0.77) / drag(0.43) = {_pm(*r5)} (0.82 jams in this box: "
                               "Part 1)"),
-                    verdict="not testable at this size (0.82)"))
+                    verdict="not testable at this size (0.82 jams here); 0.77 already gives "
+                    f"{r5[0]:.1f}x"))
 
     small, large = stat(points, diameter=0.01), stat(points, diameter=0.1)
     r6 = ratio(large, small) if small[2] and large[2] else (math.nan, math.nan)
     collapse = _collapse(points, diameters)
-    ok = None if not math.isfinite(r6[0]) else collapse[0] < collapse[1]
+    verdict = "open"
+    if math.isfinite(r6[0]):
+        collapses = collapse[0] < collapse[1]
+        near_six = 4 <= r6[0] <= 9  # within a factor 1.5 of the paper's 6x
+        verdict = ("reproduced" if collapses and near_six else
+                   f"partly: F_D / D collapses better than F_D, but the ratio is {r6[0]:.0f}x"
+                   if collapses else "not reproduced")
     out.append(dict(number=6, paper="drag(D = 0.1) about 6x drag(D = 0.01); F_D / D collapses",
                     measured=(f"drag(0.1) / drag(0.01) = {_pm(*r6)}; relative spread across D "
                               f"of F_D / D {collapse[0]:.2f} against {collapse[1]:.2f} for F_D"),
-                    verdict=_verdict(ok)))
+                    verdict=verdict))
 
     for number, quantity, name in ((7, "contacts", "N_c"), (8, "sigma_s", "sigma_s")):
         trends = dict(V=trend(points, quantity, "velocity", velocities),
