@@ -234,7 +234,7 @@ def _verdict(ok: bool | None) -> str:
 def findings(points: list[dict]) -> list[dict]:
     """The ten findings: `number`, `paper`, `measured` (text), `verdict`."""
     fractions, phis = [0.0, 0.5, 1.0], [0.43, 0.6, 0.77]
-    diameters, velocities = [0.01, 0.025, 0.05, 0.1], [0.01, 0.025, 0.05, 0.1, 0.25]
+    diameters, velocities = [0.01, 0.025, 0.05, 0.1], [0.005, 0.01, 0.025, 0.05, 0.1, 0.25]
     out = []
 
     slope, slope_err, n, vs = exponent(points)
@@ -410,7 +410,7 @@ def draw_trends(points: list[dict], path: Path) -> Path:
     dumbbells), against dumbbell fraction (mu 0.5 and 0), against phi and against D (with
     F_D / D); every error bar the standard error over seeds."""
     plt = _pyplot()
-    axes_spec = (("velocity", [0.01, 0.025, 0.05, 0.1, 0.25], "V (m/s)"),
+    axes_spec = (("velocity", [0.005, 0.01, 0.025, 0.05, 0.1, 0.25], "V (m/s)"),
                  ("dumbbell_fraction", [0.0, 0.5, 1.0], "dumbbell fraction"),
                  ("phi", [0.43, 0.6, 0.77], "phi"),
                  ("diameter", [0.01, 0.025, 0.05, 0.1], "D (m)"))
@@ -438,7 +438,7 @@ def draw_trends(points: list[dict], path: Path) -> Path:
                     ax.set_yscale("log")
             ax.set_xlabel(label)
             ax.set_ylabel(ylabel)
-    velocities = np.array([0.01, 0.25])
+    velocities = np.array([0.005, 0.25])
     slope, _, n, _ = exponent(points)
     if n:
         ref = stat(points)[0]

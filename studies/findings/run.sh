@@ -8,7 +8,7 @@
 #   OUT/a/   dumbbell fraction 0, 0.5, 1 x mu 0.5, 0 (study A, B's denominators)  a.toml
 #   OUT/c/   phi 0.43, 0.60 (study C)                                             c.toml
 #   OUT/d/   D 0.01, 0.025, 0.1 m (study D)                                       d.toml
-#   OUT/v/   V 0.1, 0.05, 0.025, 0.01 m/s (finding 1)                             v*.toml
+#   OUT/v/   V 0.1, 0.05, 0.025, 0.01, 0.005 m/s (finding 1)                      v*.toml
 #
 # Extra arguments go to every `jaxgran sweep` (e.g. --jobs 2: two members side by side).
 # no -e: a sweep with jammed members (stopped by the overlap guard: a result) exits 1
@@ -25,3 +25,5 @@ python -m jaxgran.cli sweep "$c/v0.1.toml" "$c/v0.05.toml" --out "$out/v" "$@"
 python -m jaxgran.cli sweep "$c/v0.1.toml" "$c/v0.05.toml" "$c/v0.025.toml" --out "$out/v" "$@"
 python -m jaxgran.cli sweep "$c/v0.1.toml" "$c/v0.05.toml" "$c/v0.025.toml" "$c/v0.01.toml" \
     --out "$out/v" "$@"
+python -m jaxgran.cli sweep "$c/v0.1.toml" "$c/v0.05.toml" "$c/v0.025.toml" "$c/v0.01.toml" \
+    "$c/v0.005.toml" --out "$out/v" "$@"
