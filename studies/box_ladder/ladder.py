@@ -107,6 +107,16 @@ def _block_error(y, n_blocks: int = 10) -> float:
     return float(means.std(ddof=1) / math.sqrt(len(means)))
 
 
+def member_outcome(summary: dict | None) -> str:
+    """`running` (no summary yet), `jammed` (stopped by the overlap guard), `stopped` (another
+    error) or `steady` (reached its travel)."""
+    if summary is None:
+        return "running"
+    if summary.get("error"):
+        return "jammed" if "overlap" in summary["error"] else "stopped"
+    return "steady"
+
+
 def member_row(member: dict) -> dict:
     """One row of the ladder's table (see the module docstring)."""
     c, s, ts = member["config"], member["summary"], member["series"]
@@ -123,12 +133,7 @@ def member_row(member: dict) -> dict:
         gap = second.mean() - first.mean()
         band = 2 * math.hypot(_block_error(first), _block_error(second))
         plateau = "yes" if abs(gap) <= band else "no"
-    if s is None:
-        outcome = "running"
-    elif s.get("error"):
-        outcome = "jammed" if "overlap" in s["error"] else "stopped"
-    else:
-        outcome = "steady"
+    outcome = member_outcome(s)
     return dict(
         folder=member["folder"], lx=c["system"]["lx"], h=c["system"]["h"],
         phi=c["system"]["phi"], seed=c["system"]["seed"], mu=c["contact"]["mu"],

@@ -112,12 +112,7 @@ def _rear_fraction(angular: dict | None) -> float:
 def point(folder: str, config: dict, summary: dict | None, analysis: dict | None) -> dict:
     """One member: its study parameters and its measured numbers (nan while running)."""
     s = summary or {}
-    if summary is None:
-        outcome = "running"
-    elif s.get("error"):
-        outcome = "jammed" if "overlap" in s["error"] else "stopped"
-    else:
-        outcome = "steady"
+    outcome = ladder.member_outcome(summary)
     a = analysis or {}
     return dict(
         folder=folder, study=folder.split("/")[0], outcome=outcome,
