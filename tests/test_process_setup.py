@@ -113,3 +113,21 @@ def test_a_float64_numpy_state_is_refused_while_jax_is_in_float32_mode():
     assert len(lines) == 2
     assert lines[0].startswith("refused: simulate: JAX is in float32 mode; jaxgran needs")
     assert lines[1].startswith("refused: coarse_graining.density_fields: JAX is in float32")
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores to narrow")
+def test_a_cpu_list_after_the_first_computation_is_refused_not_ignored():
+    code = textwrap.dedent("""
+        import os, jax.numpy as jnp, jaxgran as jg
+        jnp.zeros(3).block_until_ready()  # JAX makes its CPU backend, a pool for every core
+        os.environ["JAXGRAN_CPU_LIST"] = str(min(os.sched_getaffinity(0)))
+        try:
+            jg.setup()
+            print("accepted")
+        except RuntimeError as err:
+            print("refused:", err)
+    """)
+    proc = _python(code)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.startswith("refused: JAXGRAN_CPU_LIST = ")
+    assert "comes too late" in proc.stdout

@@ -158,8 +158,18 @@ def _cpu_list() -> None:
     # sweep's own, perhaps narrowed, set): the kernel says which cores exist for it
     try:
         cores = {int(v) for v in value.split(",")}
+    except ValueError:
+        cores = set()
+    if not cores or not cores <= set(range(os.cpu_count() or 1)):
+        raise ValueError(f"JAXGRAN_CPU_LIST must be a comma-separated list of cores of this "
+                         f"machine (0 to {os.cpu_count() - 1}), got {value!r}")
+    if _backend_started() and cores != os.sched_getaffinity(0):
+        # XLA's pool was sized already: narrowing the affinity now would not resize it
+        raise RuntimeError(f"JAXGRAN_CPU_LIST = {value} comes too late: JAX has already made "
+                           "its CPU backend; set it before the first computation")
+    try:
         os.sched_setaffinity(0, cores)
-    except (ValueError, OSError):
+    except OSError:
         raise ValueError(f"JAXGRAN_CPU_LIST must be a comma-separated list of cores of this "
                          f"machine (0 to {os.cpu_count() - 1}), got {value!r}") from None
 
