@@ -41,10 +41,11 @@ def setup(cpu_threads: int | None = None) -> None:
     a core count asked after JAX made its CPU backend.
     """
     global _ENVIRONMENT_APPLIED
-    jax.config.update("jax_enable_x64", True)
+    # the cores first: a bad setting raises before anything else is changed
     if not _ENVIRONMENT_APPLIED:
         threads.from_environment()
         _ENVIRONMENT_APPLIED = True
+    jax.config.update("jax_enable_x64", True)
     if cpu_threads is not None and not os.environ.get(threads.ENVIRONMENT_VARIABLE, "").strip():
         threads.limit_cpu_threads(cpu_threads, "jaxgran.setup(cpu_threads=...)")
         threads.CHOICE = f"jaxgran.setup(cpu_threads={cpu_threads})"
