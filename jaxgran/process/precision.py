@@ -7,9 +7,12 @@ script that relied on the import gets this error, not float32 results. Where it 
 
 - `io.systems.from_atoms` (where every run's state is made, from a LAMMPS data file, a packing
   or a lattice): the flag itself, before any array exists;
-- `engine.simulation.simulate`, `engine.batch.simulate_batch` and the gradient windows
-  (`engine.gradients`): the dtype of the state they are given, which also catches a state made
-  by hand or made before `setup()` was called.
+- `engine.simulation.simulate`, `prepare` and `evaluate`, `engine.batch.simulate_batch` and
+  the gradient windows (`engine.gradients`): the dtype of the state they are given, which also
+  catches a state made by hand or made before `setup()` was called, and the flag (a float64
+  NumPy state would still be computed in float32);
+- `analysis.coarse_graining.density_fields` and `stress_field`, which take NumPy arrays: the
+  flag.
 
 With float64 on but `setup()` never called (`JAX_ENABLE_X64=1` alone), a
 `JAXGRAN_CPU_THREADS` or `JAXGRAN_CPU_LIST` in the environment would be ignored without a word

@@ -74,6 +74,13 @@ int64_t filled_end(const int32_t* pi, const int32_t* pj, int64_t n, int64_t k_to
   return k;
 }
 
+// The split of one member's pair list (pi, pj: [K] of N particles) over `pool_threads`.
+Split member_split(const int32_t* pi, const int32_t* pj, int64_t n, int64_t k_total,
+                   int64_t pool_threads, int64_t requested, int64_t min_slots) {
+  return split_slots(filled_end(pi, pj, n, k_total), k_total, pool_threads, requested,
+                     min_slots);
+}
+
 // Runs body(p) for p in [0, count): the calling thread and up to count - 1 tasks on XLA's
 // pool take piece numbers from a shared counter until none are left. Which thread runs a
 // piece changes nothing (each writes only its own outputs); the caller returns once every
@@ -340,10 +347,9 @@ ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const int64_t batch = spin.element_count() / n;
   for (int64_t b = 0; b < batch; ++b) {
-    const int32_t* pi = pair_i.typed_data() + b * k_total;
-    const int32_t* pj = pair_j.typed_data() + b * k_total;
-    const Split split = split_slots(filled_end(pi, pj, n, k_total), k_total, pool.num_threads(),
-                                    pieces, min_slots);
+    const Split split = member_split(pair_i.typed_data() + b * k_total,
+                                     pair_j.typed_data() + b * k_total, n, k_total,
+                                     pool.num_threads(), pieces, min_slots);
     grain_forces_one(position.typed_data() + b * 2 * n, velocity.typed_data() + b * 2 * n,
                      spin.typed_data() + b * n, spring.typed_data() + b * 2 * k_total,
                      pair_i.typed_data() + b * k_total, pair_j.typed_data() + b * k_total,
@@ -857,9 +863,8 @@ ffi::Error GrainForcesVjpImpl(ffi::ThreadPool pool,
   const int64_t batch = spin.element_count() / n;
   for (int64_t b = 0; b < batch; ++b) {
     const int64_t bn = b * n, bk = b * k_total, bm = b * n_mobile;
-    const Split split = split_slots(
-        filled_end(pair_i.typed_data() + bk, pair_j.typed_data() + bk, n, k_total), k_total,
-        pool.num_threads(), pieces, min_slots);
+    const Split split = member_split(pair_i.typed_data() + bk, pair_j.typed_data() + bk, n,
+                                     k_total, pool.num_threads(), pieces, min_slots);
     grain_forces_vjp_one(
         position.typed_data() + 2 * bn, velocity.typed_data() + 2 * bn, spin.typed_data() + bn,
         spring.typed_data() + 2 * bk, pair_i.typed_data() + bk, pair_j.typed_data() + bk,
