@@ -19,7 +19,9 @@ uses it as its backward pass in place of the JAX law's vjp, for the same reason 
 Threads: the pair kernels (forward and vjp) cut the pair slots into `PIECES` contiguous pieces,
 one per thread of XLA's intra-op pool by default (the cores of `process.threads`), run them
 on that pool, each scattering into a private per-particle buffer, and sum the buffers in piece
-order. The results are a function of the piece count alone: bit-identical from run to run on
+order. The cuts fall within the filled slots, so the list's capacity (shared by a scan's
+members) changes nothing. The results are a function of the piece count alone:
+bit-identical from run to run on
 a given number of threads, the one-thread kernel's to rounding on another (one piece is the
 serial loop, unchanged). Lists shorter than `2 * MIN_SLOTS_PER_PIECE` slots stay in one piece.
 The half list's search is split by particle rows the same way; its pairs come out in the same
