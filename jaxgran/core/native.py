@@ -20,12 +20,11 @@ Threads: the pair kernels (forward and vjp) cut the pair slots into `PIECES` con
 one per thread of XLA's intra-op pool by default (the cores of `process.threads`), run them
 on that pool, each scattering into a private per-particle buffer, and sum the buffers in piece
 order. The cuts fall within the filled slots, so the list's capacity (shared by a scan's
-members) changes nothing. The results are a function of the piece count alone:
-bit-identical from run to run on
-a given number of threads, the one-thread kernel's to rounding on another (one piece is the
-serial loop, unchanged). Lists shorter than `2 * MIN_SLOTS_PER_PIECE` slots stay in one piece.
-The half list's search is split by particle rows the same way; its pairs come out in the same
-order whatever the split.
+members) changes nothing. The results are a function of the piece count alone: bit-identical
+from run to run on a given number of threads, the one-thread kernel's to rounding on another
+(one piece is the serial loop, unchanged). Lists shorter than `2 * MIN_SLOTS_PER_PIECE`
+slots stay in one piece. The half list's search is split by particle rows the same way; its
+pairs come out in the same order whatever the split.
 
 What stays in JAX: the law itself is `contact.hertz_history`, which the kernels mirror line by
 line (the tests compare the forces and the vjp to the JAX law's to rounding); every platform
