@@ -98,6 +98,7 @@ def _jaxmd_fns(lx: float, ly: float, periodic_y: bool, cutoff: float, capacity_m
                n_disks: int, n_bodies: int, n_mobile: int):
     """jax-md neighbor-list functions, cached so that compiled code is reused across runs."""
 
+    @jax.jit  # one program, not a dozen eager operations, when jax-md allocates
     def exclude(idx):
         # [N, candidates] -> the same with excluded partners set to N: wall-wall pairs and the
         # two lobes of one dumbbell (rows n_disks + 2b and n_disks + 2b + 1). Index arithmetic
@@ -203,21 +204,39 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
     cutoff = max(grain_cutoff(system, skin), 0.0 if cutoff is None else float(cutoff))
     fns = _jaxmd_for(system, cutoff, capacity_multiplier)
     position = state.particles.position
-    nbrs = _same_cell_list_fns(fns, fns.allocate(_box_coordinates(position, system)))
-    if intruder_capacity is None:
-        dx, dy = minimum_image(
-            position[: system.n_mobile, 0] - state.intruder.position[0],
-            position[: system.n_mobile, 1] - state.intruder.position[1],
-            system,
-        )
+    nbrs = _same_cell_list_fns(fns, fns.allocate(_box_coordinates_jit(position, system)))
+    if intruder_capacity is None or pair_capacity is None:
         cut = intruder_cutoff(system, skin)
-        count = int(jnp.sum(dx * dx + dy * dy < cut * cut)) if system.has_intruder else 0
-        intruder_capacity = max(16, int(1.5 * count) + 16)
-    if pair_capacity is None:
-        count = int(jnp.sum(_within_pair_cutoff(nbrs, position, system, skin)))
-        pair_capacity = int(pair_multiplier * count) + 64
-    return _finish(nbrs, state, system, skin, intruder_capacity,
-                   round_capacity(pair_capacity), cutoff)
+        intruder_count, pair_count = (int(c) for c in _counts(nbrs.idx, state, system, skin,
+                                                              cut))
+        if intruder_capacity is None:
+            intruder_capacity = max(16, int(1.5 * intruder_count) + 16)
+        if pair_capacity is None:
+            pair_capacity = int(pair_multiplier * pair_count) + 64
+    arrays = _list_arrays_jit(nbrs.idx, nbrs.did_buffer_overflow, state, system, skin,
+                              int(intruder_capacity), round_capacity(pair_capacity))
+    return ContactLists(**arrays, jaxmd=nbrs, cutoff=float(cutoff))
+
+
+# The host path of `allocate` runs each of these as one program (from the persistent
+# compilation cache after the first run) instead of op by op: eagerly, each operation was
+# its own small compilation, about a hundred of them per allocation
+_box_coordinates_jit = jax.jit(lambda position, system: _box_coordinates(position, system))
+
+
+@jax.jit
+def _counts(idx, state: State, system: System, skin, intruder_cut):
+    """Mobile grains within `intruder_cut` of the intruder, and jax-md's pairs `idx` within
+    their own cutoff."""
+    position = state.particles.position
+    dx, dy = minimum_image(
+        position[: system.n_mobile, 0] - state.intruder.position[0],
+        position[: system.n_mobile, 1] - state.intruder.position[1],
+        system,
+    )
+    cut = intruder_cut
+    near = jnp.sum(dx * dx + dy * dy < cut * cut) if system.has_intruder else jnp.int32(0)
+    return near, jnp.sum(_within_pair_cutoff(idx, position, system, skin))
 
 
 #: pair capacities are multiples of this: on the CPU an odd capacity made the whole step 1.55x
@@ -251,10 +270,11 @@ def _same_cell_list_fns(fns, nbrs):
     return dataclasses.replace(nbrs, cell_list_fn=kept[1])
 
 
-def _within_pair_cutoff(nbrs, position, system: System, skin):
-    """[K0] bool: jax-md's pairs (one scalar cutoff, 2 r_max + skin) that are within their own
-    cutoff `r_i + r_j + skin`. A lobe pair's own cutoff is much shorter than the disks'."""
-    j, i = nbrs.idx[0], nbrs.idx[1]
+def _within_pair_cutoff(idx, position, system: System, skin):
+    """[K0] bool: jax-md's pairs `idx` (`[2, K0]`; one scalar cutoff, 2 r_max + skin) that are
+    within their own cutoff `r_i + r_j + skin`. A lobe pair's own cutoff is much shorter than
+    the disks'."""
+    j, i = idx[0], idx[1]
     n = system.n_particles
     pi = jnp.take(position, i, axis=0, mode="clip")
     pj = jnp.take(position, j, axis=0, mode="clip")
@@ -266,38 +286,47 @@ def _within_pair_cutoff(nbrs, position, system: System, skin):
     return (i < n) & (j < i) & (dx * dx + dy * dy < reach * reach)
 
 
-def _compact(nbrs, position, system: System, skin, pair_capacity):
-    """jax-md's pairs within their own cutoff, in its order, in `pair_capacity` slots:
-    `(pair_i, pair_j, overflow)`."""
+def _compact(idx, buffer_overflow, position, system: System, skin, pair_capacity):
+    """jax-md's pairs `idx` (`[2, K0]`) within their own cutoff, in its order, in
+    `pair_capacity` slots: `(pair_i, pair_j, overflow)`; `buffer_overflow` is jax-md's flag."""
     # jax-md's OrderedSparse idx is (receiver, sender) with receiver < sender, in the order of
     # the senders (its rows); keep the pairs within their own cutoff, in that order, in a list
     # of `pair_capacity` slots: `pair_i` is sorted, padding (n) last (`forces.grain_forces`
     # tells the scatter so)
-    keep = _within_pair_cutoff(nbrs, position, system, skin)
+    keep = _within_pair_cutoff(idx, position, system, skin)
     (slot,) = jnp.nonzero(keep, size=pair_capacity, fill_value=keep.shape[0])
     n = int(system.n_particles)
-    if nbrs.idx.shape[1] == 0:  # jax-md found no pair at allocation
+    if idx.shape[1] == 0:  # jax-md found no pair at allocation
         pair_i = pair_j = jnp.full((pair_capacity,), n, jnp.int32)
     else:
-        pair_i = jnp.take(nbrs.idx[1].astype(jnp.int32), slot, mode="fill", fill_value=n)
-        pair_j = jnp.take(nbrs.idx[0].astype(jnp.int32), slot, mode="fill", fill_value=n)
-    return pair_i, pair_j, (jnp.sum(keep) > pair_capacity) | (nbrs.did_buffer_overflow != 0)
+        pair_i = jnp.take(idx[1].astype(jnp.int32), slot, mode="fill", fill_value=n)
+        pair_j = jnp.take(idx[0].astype(jnp.int32), slot, mode="fill", fill_value=n)
+    return pair_i, pair_j, (jnp.sum(keep) > pair_capacity) | (buffer_overflow != 0)
 
 
 def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
             pair_capacity, cutoff, pairs=None) -> ContactLists:
     """The lists from jax-md's list `nbrs`, or from `pairs = (pair_i, pair_j, overflow)` built
     otherwise (then `nbrs` is carried along unchanged)."""
+    arrays = _list_arrays(nbrs.idx, nbrs.did_buffer_overflow, state, system, skin,
+                          intruder_capacity, pair_capacity, pairs)
+    return ContactLists(**arrays, jaxmd=nbrs, cutoff=float(cutoff))
+
+
+def _list_arrays(idx, buffer_overflow, state: State, system: System, skin, intruder_capacity,
+                 pair_capacity, pairs=None) -> dict:
+    """The array fields of `ContactLists`, from jax-md's pairs `idx` (`[2, K0]`) or from
+    `pairs`."""
     position = state.particles.position
     if pairs is None:
-        pairs = _compact(nbrs, position, system, skin, pair_capacity)
+        pairs = _compact(idx, buffer_overflow, position, system, skin, pair_capacity)
     pair_i, pair_j, pair_overflow = pairs
     intruder_neighbors, intruder_overflow = _intruder_candidates(
         position, state.intruder.position, system, skin, intruder_capacity
     )
     (candidate, radius_i, radius_j, m_eff, reduced_radius, intruder_candidate,
      intruder_m_eff) = _pair_constants(pair_i, pair_j, intruder_neighbors, system)
-    return ContactLists(
+    return dict(
         pair_i=pair_i,
         pair_j=pair_j,
         candidate=candidate,
@@ -311,9 +340,10 @@ def _finish(nbrs, state: State, system: System, skin, intruder_capacity,
         reference=position[: system.n_mobile],
         intruder_reference=state.intruder.position,
         overflow=intruder_overflow | pair_overflow,
-        jaxmd=nbrs,
-        cutoff=float(cutoff),
     )
+
+
+_list_arrays_jit = jax.jit(_list_arrays, static_argnums=(5, 6))
 
 
 def rebuild(lists: ContactLists, state: State, system: System, skin: float) -> ContactLists:
@@ -330,7 +360,8 @@ def rebuild(lists: ContactLists, state: State, system: System, skin: float) -> C
 
     def with_jaxmd(position, nbrs):
         nbrs = nbrs.update(_box_coordinates(position, system))
-        pair_i, pair_j, overflow = _compact(nbrs, position, system, skin, capacity)
+        pair_i, pair_j, overflow = _compact(nbrs.idx, nbrs.did_buffer_overflow, position,
+                                            system, skin, capacity)
         # jax-md proposed nothing beyond the allocation's cutoff: pairs out to
         # r_i + r_j + skin may be missing when that is shorter than 2 r_max + skin
         short = 2.0 * jnp.max(system.radius) + skin > lists.cutoff

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from ..core import bodies as rigid
@@ -107,24 +107,25 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
         intruder_radius, intruder_mass, origin = 0.0, 1.0, np.zeros(2)
 
     system = System(
-        radius=jnp.asarray(radius),
-        mass=jnp.asarray(mass),
-        contact_mass=jnp.asarray(contact_mass),
-        body=jnp.asarray(body, dtype=jnp.int32),
-        disk_inertia=jnp.asarray(prefactor * mass[:n_disks] * radius[:n_disks] ** 2),
-        body_mass=jnp.asarray(body_mass),
-        body_inertia=jnp.asarray(body_inertia),
-        lobe_offset=jnp.asarray(offset.reshape(n_bodies, 2, 2)),
-        intruder_radius=jnp.asarray(intruder_radius, dtype=jnp.float64),
-        intruder_mass=jnp.asarray(intruder_mass, dtype=jnp.float64),
+        radius=_put(radius),
+        mass=_put(mass),
+        contact_mass=_put(contact_mass),
+        body=_put(body, np.int32),
+        disk_inertia=_put(prefactor * mass[:n_disks] * radius[:n_disks] ** 2),
+        body_mass=_put(body_mass),
+        body_inertia=_put(body_inertia),
+        lobe_offset=_put(offset.reshape(n_bodies, 2, 2)),
+        intruder_radius=_put(intruder_radius, np.float64),
+        intruder_mass=_put(intruder_mass, np.float64),
         lx=lx, ly=ly, y_low=y_low, periodic_y=bool(periodic_y),
         n_disks=n_disks, n_bodies=n_bodies, n_walls=n_walls, has_intruder=has_intruder,
     )
 
     # Lobe velocities and spins follow from their body (rigid motion); walls are at rest.
+    # Op by op, not jitted: XLA's fused program rounds the lobe positions differently (1e-18 m)
     lobe_position, lobe_velocity, _ = rigid.lobe_kinematics(
-        jnp.asarray(com.reshape(n_bodies, 2)), jnp.asarray(orientation.reshape(n_bodies, 2)),
-        jnp.asarray(v_body.reshape(n_bodies, 2)), jnp.asarray(w_body.reshape(n_bodies)),
+        _put(com.reshape(n_bodies, 2)), _put(orientation.reshape(n_bodies, 2)),
+        _put(v_body.reshape(n_bodies, 2)), _put(w_body.reshape(n_bodies)),
         system.lobe_offset,
     )
     position = position_all[rows].copy()
@@ -140,22 +141,22 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
     n = len(rows)
     state = State(
         particles=Particles(
-            position=jnp.asarray(position), velocity=jnp.asarray(velocity),
-            spin=jnp.asarray(spin), force=jnp.zeros((n, 2)), torque=jnp.zeros((n,)),
+            position=_put(position), velocity=_put(velocity),
+            spin=_put(spin), force=_zeros((n, 2)), torque=_zeros((n,)),
         ),
         bodies=Bodies(
-            position=jnp.asarray(com.reshape(n_bodies, 2)),
-            orientation=jnp.asarray(orientation.reshape(n_bodies, 2)),
-            velocity=jnp.asarray(v_body.reshape(n_bodies, 2)),
-            spin=jnp.asarray(w_body.reshape(n_bodies)),
-            force=jnp.zeros((n_bodies, 2)), torque=jnp.zeros((n_bodies,)),
+            position=_put(com.reshape(n_bodies, 2)),
+            orientation=_put(orientation.reshape(n_bodies, 2)),
+            velocity=_put(v_body.reshape(n_bodies, 2)),
+            spin=_put(w_body.reshape(n_bodies)),
+            force=_zeros((n_bodies, 2)), torque=_zeros((n_bodies,)),
         ),
         intruder=Intruder(
-            origin=jnp.asarray(origin), velocity=jnp.asarray([intruder_velocity, 0.0]),
-            position=jnp.asarray(origin), force=jnp.zeros(2),
+            origin=_put(origin), velocity=_put([intruder_velocity, 0.0]),
+            position=_put(origin), force=_zeros(2),
         ),
-        springs=Springs(grain=jnp.zeros((0, 0, 2)), intruder=jnp.zeros((0, 2))),
-        step=jnp.asarray(0, dtype=jnp.int64),
+        springs=Springs(grain=_zeros((0, 0, 2)), intruder=_zeros((0, 2))),
+        step=_put(0, np.int64),
     )
     layout = Layout(
         atom_ids=np.asarray(atoms.ids)[rows],
@@ -318,3 +319,13 @@ def squeezed_mixture(intruder_velocity: float = 1.0, squeeze_rate: float = 16.0,
     mobile = (atoms.types == TYPE_DISK) | (atoms.types == TYPE_LOBE)
     velocity[mobile, 1] -= squeeze_rate * atoms.position[mobile, 1]
     return atoms.replace(velocity=velocity)
+
+
+def _put(values, dtype=None):
+    """`values` as a device array, through `device_put`: `jnp.asarray` of a host array
+    compiles a small copy program for every new shape (a few dozen per system built)."""
+    return jax.device_put(np.array(values, dtype=dtype))
+
+
+def _zeros(shape):
+    return _put(np.zeros(shape))

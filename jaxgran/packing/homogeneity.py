@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy import stats
 
 from ..io.lammps_data import TYPE_DISK, TYPE_INTRUDER, TYPE_LOBE, AtomData
 from ..io.systems import WALL_DIAMETER
@@ -216,6 +215,8 @@ def _profile(grain, free, edges, segment, n_tests, alpha):
     variance = np.sum(weight * (seg_phi - phi[:, None]) ** 2, axis=1) * k / (k - 1)
     # standard error of a weighted mean of k segments
     stderr = np.sqrt(variance * np.sum(weight**2, axis=1))
+    from scipy import stats  # here, not at import: scipy.stats costs ~1 s to import
+
     quantile = stats.t.ppf(1 - 0.5 * alpha / n_tests, k - 1)
     return phi, quantile * stderr / phi
 
