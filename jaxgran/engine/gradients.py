@@ -105,10 +105,12 @@ def _rebuilt(lists, state, system, skin):
     return new, replace(state, springs=nl.carry_springs(lists, new, state.springs))
 
 
-def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples, forces=False):
+def _chunk(carry, mask, system, params, dt, rows=None, *, skin, sample_every, n_samples,
+           forces=False):
     """One chunk: rebuild the lists here, then `n_samples * sample_every` steps; returns
     the drag summed over the masked samples and the chunk's largest displacement (and with
-    `forces`, the intruder's force at every sample, `[n_samples, 2]`)."""
+    `forces`, the intruder's force at every sample, `[n_samples, 2]`; with `rows` too, the
+    positions of those rows at every sample, `[n_samples, R, 2]`: `_positions`)."""
     state, lists = carry
     lists, state = _rebuilt(lists, state, system, skin)
 
@@ -120,11 +122,17 @@ def _chunk(carry, mask, system, params, dt, *, skin, sample_every, n_samples, fo
     def one_sample(s, weight):
         s, d2 = jax.lax.scan(one_step, s, None, length=sample_every)
         out = (weight * drag_of(s.intruder), jnp.max(d2))
-        return s, (out + (s.intruder.force,) if forces else out)
+        out = out + (s.intruder.force,) if forces else out
+        return s, (out + (_positions(s, rows),) if rows is not None else out)
 
     state, outs = jax.lax.scan(one_sample, state, mask)
     summary = (jnp.sum(outs[0]), jnp.max(outs[1]), lists.overflow)
-    return (state, lists), (summary + (outs[2],) if forces else summary)
+    return (state, lists), (summary + tuple(outs[2:]) if forces else summary)
+
+
+def _positions(state: State, rows):
+    """The positions `[R, 2]` of `rows`: particle rows `0..N-1`, and `N` for the intruder."""
+    return jnp.concatenate([state.particles.position, state.intruder.position[None]])[rows]
 
 
 @functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
@@ -217,7 +225,7 @@ def drag_gradient(state: State, system: System, lists, params: ContactParams, dt
 @functools.partial(jax.jit, static_argnames=("n_windows", "n_chunks", "chunk_samples",
                                              "sample_every", "skin", "base_items"))
 def _series(theta, state, system, lists, params, dt, n_windows, n_chunks, chunk_samples,
-            sample_every, skin, base_items):
+            sample_every, skin, base_items, rows=None):
     base = dict(base_items)
     state, system, params = apply_parameters(theta, state, system, params, base, dt)
     lists, state = _rebuilt(lists, state, system, skin)
@@ -227,21 +235,24 @@ def _series(theta, state, system, lists, params, dt, n_windows, n_chunks, chunk_
     ones = jnp.ones((n_chunks, chunk_samples), state.particles.position.dtype)
 
     def window(carry, _):
-        carry, (_, moved, overflow, forces) = jax.lax.scan(
-            lambda c, m: chunk(c, m, system, params, dt), carry, ones)
+        carry, (_, moved, overflow, *recorded) = jax.lax.scan(
+            lambda c, m: chunk(c, m, system, params, dt, rows), carry, ones)
         # the next window starts from this state with its dependence on theta cut: the
         # gradient of each window's misfit holds its start fixed (truncated backpropagation)
-        return jax.lax.stop_gradient(carry), (forces.reshape(-1, 2), jnp.max(moved),
-                                              jnp.any(overflow))
+        per_sample = tuple(r.reshape(-1, *r.shape[2:]) for r in recorded)
+        return jax.lax.stop_gradient(carry), (per_sample, jnp.max(moved), jnp.any(overflow))
 
-    (state, _), (forces, moved, overflow) = jax.lax.scan(window, (state, lists), None,
-                                                         length=n_windows)
-    return forces.reshape(-1, 2), (jnp.max(moved), jnp.any(overflow), state)
+    (state, _), (recorded, moved, overflow) = jax.lax.scan(window, (state, lists), None,
+                                                           length=n_windows)
+    recorded = tuple(r.reshape(-1, *r.shape[2:]) for r in recorded)
+    # without rows, the forces alone (what the series was before positions could be recorded)
+    return recorded if rows is not None else recorded[0], \
+        (jnp.max(moved), jnp.any(overflow), state)
 
 
 def window_series(theta: dict, state: State, system: System, lists, params: ContactParams,
                   base: dict, dt: float, n_windows: int, n_chunks: int, chunk_samples: int,
-                  sample_every: int, skin: float):
+                  sample_every: int, skin: float, rows=None):
     """The intruder's force at every sample of consecutive windows from step 0, a
     differentiable function of `theta` whose gradient holds each window's start state fixed.
 
@@ -252,15 +263,21 @@ def window_series(theta: dict, state: State, system: System, lists, params: Cont
     many windows the exact derivative of a chaotic trajectory grows exponentially and says
     nothing about a misfit that a change of the parameters can reduce.
 
-    **Arguments:** as `window_mean_drag`; `base` from `parameter_values`.
+    **Arguments:** as `window_mean_drag`; `base` from `parameter_values`. `rows`: `[R]`
+    (int) rows whose positions are recorded at every sample as well, the particle rows
+    `0..N-1` (`systems.Layout.atom_ids` gives their LAMMPS ids) and `N` for the intruder
+    (default none: the forces alone, the same program as before `rows` existed).
 
-    **Returns:** `(forces [n_windows * n_chunks * chunk_samples, 2], (largest_displacement_sq,
-    overflow, final_state))`: sample k is the force after `(k + 1) * sample_every` steps.
+    **Returns:** `(forces [S, 2], (largest_displacement_sq, overflow, final_state))` with
+    `S = n_windows * n_chunks * chunk_samples`: sample k is the force after
+    `(k + 1) * sample_every` steps. With `rows`: `((forces [S, 2], positions [S, R, 2]),
+    (...))`, the positions unwrapped (x is not folded back into the periodic box).
     """
     check_float64(state.particles.position, "window_series")
+    rows = None if rows is None else jnp.asarray(rows, jnp.int32)
     return _series(theta, state, system, lists, params, dt, int(n_windows), int(n_chunks),
                    int(chunk_samples), int(sample_every), float(skin),
-                   tuple(sorted(base.items())))
+                   tuple(sorted(base.items())), rows)
 
 
 def check_lists(moved_sq: float, overflow: bool, skin: float) -> None:
