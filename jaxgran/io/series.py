@@ -6,9 +6,14 @@ output file of LAMMPS's `fix ave/time` (mode scalar).
     series = read_force_series("run/timeseries.csv")            # intruder_fx, intruder_fy
     series = read_force_series("data.csv", columns=["Fx"], dt=2e-6)   # steps from a t column
 
+Observed positions come from a LAMMPS text dump (`dump custom`, read by
+`trajectory.read_frames`): `read_positions("dump.atoms")` keeps its `id` and `x y` (or
+`xu yu`) columns, whatever other columns it has, in any column and row order.
+
 Steps count from the packing the fit starts from (step 0 is the data file's state). A LAMMPS
 file's `TimeStep` column is LAMMPS's step counter: if the run that wrote it did not start at
-step 0, give `step_offset` (the step of the data file), or `reset_timestep 0` in LAMMPS.
+step 0, give `step_offset` (the step of the data file), or `reset_timestep 0` in LAMMPS. The
+same holds for a dump's `ITEM: TIMESTEP`.
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["ForceSeries", "read_force_series"]
+__all__ = ["ForceSeries", "PositionFrames", "read_force_series", "read_positions"]
 
 #: the force columns a CSV is read with when none are named (those of `timeseries.csv`)
 CSV_FORCE_COLUMNS = ("intruder_fx", "intruder_fy")
@@ -46,6 +51,104 @@ class ForceSeries:
     @property
     def spacing(self) -> int:
         return int(self.step[1] - self.step[0]) if len(self.step) > 1 else int(self.step[0])
+
+
+@dataclasses.dataclass(frozen=True)
+class PositionFrames:
+    """Observed positions: `step [F]` (int, increasing, > 0), `ids [A]` (LAMMPS atom ids,
+    sorted), `position [F, A, 2]` (m; x as the file has it, wrapped into the box or not), the
+    `columns` they came from and the file."""
+
+    step: np.ndarray
+    ids: np.ndarray
+    position: np.ndarray
+    columns: tuple
+    path: str
+
+    def first(self, steps: int) -> PositionFrames:
+        """The frames up to step `steps`."""
+        keep = self.step <= steps
+        return dataclasses.replace(self, step=self.step[keep], position=self.position[keep])
+
+
+#: the position columns a dump is read with, in order of preference
+POSITION_COLUMNS = (("x", "y"), ("xu", "yu"))
+
+
+def read_positions(path, step_offset: int = 0) -> PositionFrames:
+    """The atoms' positions in the LAMMPS text dump `path`, frame by frame.
+
+    **Arguments:** `step_offset`: subtracted from the frames' timesteps (as for the series).
+
+    **Returns:** a `PositionFrames`; a frame at step 0 (the packing itself) is left out.
+    **Raises:** `InputError` naming the file and the fault: unreadable, no frames, no `id`
+    or no `x y` / `xu yu` columns, atoms that differ between frames or repeat in one,
+    non-finite positions, timesteps repeated or before the packing.
+    """
+    from .trajectory import read_frames
+
+    path = Path(path)
+    try:
+        frames = read_frames(path, strict=True)
+    except OSError as err:
+        raise InputError(f"{path}: cannot read the positions dump ({err.strerror})") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: the positions dump is not a text file (not UTF-8)") from None
+    except ValueError as err:  # an incomplete frame, a value that is not a number
+        fault = str(err).removeprefix(f"{path}: ")
+        raise InputError(f"{path}: not a usable LAMMPS text dump ({fault})") from None
+    if not frames:
+        raise InputError(f"{path}: no dump frames (no 'ITEM: TIMESTEP' ... 'ITEM: ATOMS' "
+                         "blocks): the positions dump is empty or not a LAMMPS text dump")
+    names = list(frames[0].columns)
+    columns = next((c for c in POSITION_COLUMNS if set(c) <= set(names)), None)
+    if "id" not in names or columns is None:
+        lacking = "'id' column" if "id" not in names else "columns 'x y' (or 'xu yu')"
+        raise InputError(f"{path}: the dump has no {lacking} (its columns: "
+                         f"{' '.join(names)})")
+    step = np.array([f.timestep for f in frames], dtype=np.int64) - int(step_offset)
+    ids, position = _frames_by_id(path, frames, columns)
+    return _checked_frames(PositionFrames(step, ids, position, columns, str(path)))
+
+
+def _frames_by_id(path, frames, columns):
+    """Ids `[A]` (sorted) and positions `[F, A, 2]` in that order, the same atoms in every
+    frame."""
+    ids = np.sort(np.asarray(frames[0].columns["id"], np.int64))
+    if len(np.unique(ids)) != len(ids):
+        raise InputError(f"{path}: atom ids repeat within the frame at step "
+                         f"{frames[0].timestep}")
+    position = []
+    for frame in frames:
+        if not set(columns) | {"id"} <= set(frame.columns):
+            raise InputError(f"{path}: the frame at step {frame.timestep} lacks the columns "
+                             f"id {' '.join(columns)}")
+        these = np.asarray(frame.columns["id"], np.int64)
+        order = np.argsort(these, kind="stable")
+        if not np.array_equal(these[order], ids):
+            raise InputError(f"{path}: the frame at step {frame.timestep} holds other atoms "
+                             "than the first frame (every frame must hold the same ids)")
+        xy = np.stack([np.asarray(frame.columns[c], np.float64) for c in columns], axis=1)
+        position.append(xy[order])
+    return ids, np.stack(position)
+
+
+def _checked_frames(frames: PositionFrames) -> PositionFrames:
+    if np.any(np.diff(frames.step) <= 0):
+        raise InputError(f"{frames.path}: the frames' timesteps must increase (found "
+                         f"{frames.step[:6].tolist()}...)")
+    if frames.step[0] < 0:
+        raise InputError(f"{frames.path}: a frame at timestep {frames.step[0]} is before the "
+                         "packing (step 0): give the step offset of the LAMMPS run")
+    if not np.all(np.isfinite(frames.position)):
+        bad = np.flatnonzero(~np.all(np.isfinite(frames.position), axis=(1, 2)))
+        raise InputError(f"{frames.path}: the positions hold NaN or infinite values (the "
+                         f"frame at step {frames.step[bad[0]]})")
+    keep = frames.step > 0  # step 0 is the packing itself, which the run starts from
+    if not np.any(keep):
+        raise InputError(f"{frames.path}: no frame after step 0 (the packing itself)")
+    return dataclasses.replace(frames, step=frames.step[keep],
+                               position=frames.position[keep])
 
 
 def read_force_series(path, columns=None, dt: float | None = None, step_offset: int = 0,

@@ -443,6 +443,8 @@ def read_frames(path, strict: bool = False) -> list[Frame]:
         lines = lines[:-1]  # a line cut short by an interrupted write
     starts = _frame_starts(lines)
     frames = []
+    if not starts:  # an empty file, or no frame in it: zip(strict) below needs one
+        return frames
     for a, b in zip(starts, starts[1:] + [len(lines)], strict=True):
         frame = _parse_frame(lines[a:b])
         if frame is None:
