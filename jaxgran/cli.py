@@ -5,7 +5,8 @@
     jaxgran sweep CONFIG [CONFIG ...] [--set ...] --out DIR [--cluster local|tcp://HOST:PORT]
                   [--jobs N]
     jaxgran sens [CONFIG] --wrt contact.mu,contact.kn [--set ...] [--out DIR] [--windows K]
-    jaxgran fit  [CONFIG] --target FILE --fit contact.mu,contact.kn [--window STEPS] [--out DIR]
+    jaxgran fit  [CONFIG] --target FILE --fit contact.mu,contact.kn [--positions DUMP]
+                 [--window STEPS] [--out DIR]
     jaxgran resume DIR [--quiet]
     jaxgran plot DIR
     jaxgran pack [CONFIG] [--set table.key=value ...] --out FILE.data [--picture FILE.png]
@@ -154,7 +155,8 @@ def fit(config: dict, args) -> int:
     try:
         result = fit_series(config, args.target, args.fit, args.out, window=args.window,
                             iterations=args.iterations, columns=args.columns,
-                            stages=args.stages,
+                            stages=args.stages, positions=args.positions,
+                            positions_weight=args.positions_weight,
                             step_offset=args.step_offset,
                             min_sensitivity=args.min_sensitivity, quiet=args.quiet)
     except FitError as err:
@@ -165,6 +167,11 @@ def fit(config: dict, args) -> int:
     print(f"misfit {result['misfit_start']:.3g} -> {result['misfit']:.3g} in "
           f"{result['iterations']} iterations ({result['samples']} samples, "
           f"{result['steps']} steps)")
+    if "positions" in result:
+        entry = result["positions"]
+        print(f"  of which positions ({entry['frames']} frames of {entry['atoms']} atoms, "
+              f"weight {entry['weight']:g}): {entry['misfit_start']:.3g} -> "
+              f"{entry['misfit']:.3g}")
     for key, entry in result["parameters"].items():
         print(f"  {key}: {entry['start']:.6g} -> {entry['value']:.6g} +- "
               f"{entry['uncertainty']:.2g}")
@@ -320,14 +327,24 @@ def main(argv=None) -> int:
         "the intruder matches the observed series of --target (a CSV with "
         "timeseries.csv's columns, or a LAMMPS fix ave/time file) sample by sample, by "
         "L-BFGS (optax) on gradients through windows of --window steps. Refuses a "
-        "parameter the series cannot identify. Writes fit.json (values, uncertainties, "
-        "misfit history) and fit.png.")
+        "parameter the series cannot identify. With --positions, the grains' positions in "
+        "a LAMMPS dump are matched too (by atom id, at the dump's timesteps). Writes fit.json "
+        "(values, uncertainties, misfit history) and fit.png.")
     _config_arguments(p)
     p.add_argument("--target", required=True, help="the observed series (CSV or LAMMPS)")
     p.add_argument("--fit", required=True,
                    help="comma-separated keys: contact.mu, contact.kn, contact.kt, "
                    "contact.gamma_n, contact.gamma_t, intruder.diameter, "
                    "grains.areal_density")
+    p.add_argument("--positions", metavar="DUMP",
+                   help="also match the grains' positions in this LAMMPS text dump (dump "
+                   "custom with columns id and x y, or xu yu; atoms by id, the packing's ids; "
+                   "timesteps on the target's sample steps, --step-offset applies)")
+    p.add_argument("--positions-weight", type=float, default=1.0, metavar="W",
+                   help="weight of the positions term, sum |x_sim - x_obs|^2 / sum |x_obs - "
+                   "x_0|^2 (x_0: the packing), against the force's relative misfit (default "
+                   "1; motion no parameter changes dilutes the term: fit.json has both "
+                   "terms to choose W by)")
     p.add_argument("--window", type=int, help="steps per differentiated window (default 1000)")
     p.add_argument("--columns", help="the target's force columns, x[,y] (default "
                    "intruder_fx,intruder_fy; a LAMMPS file's one or two value columns)")
@@ -431,6 +448,23 @@ def _check_fit_arguments(config: dict, args) -> None:
     if args.window is not None and args.window % series.spacing:
         raise ConfigError(f"--window ({args.window}) must be a multiple of the target's "
                           f"spacing ({series.spacing} steps)")
+    if not args.positions_weight >= 0:
+        raise ConfigError(f"--positions-weight must be >= 0, got {args.positions_weight}")
+    if args.positions is not None:
+        _check_positions(config, args, series)
+
+
+def _check_positions(config: dict, args, series) -> None:
+    """The dump of --positions: readable, on the target's grid and, where the packing is a
+    file (read without compiling anything), of its atoms; a packing the config makes is
+    checked by `fit` once it is made, before the fit compiles."""
+    from .io.series import read_positions
+    from .study.fit import check_positions
+    from .study.inputs import read_packing
+
+    path = config["packing"]["file"]
+    check_positions(read_positions(args.positions, args.step_offset), series,
+                    read_packing(path, config, warn=False) if path else None)
 
 
 def _dispatch(args) -> int:
