@@ -50,6 +50,7 @@ def test_file_and_overrides(tmp_path):
     (["system.lx=0.05"], r"system\.lx \(0\.05 m\) must be at least intruder\.diameter"),
     (["run.transient=0.05"], r"run\.transient \(0\.05 m\) must be shorter than the "
                              r"intruder's travel \(0\.05 m\)"),
+    (['packing.relax="adam"'], r"packing\.relax must be one of 'viscous', 'fire', got 'adam'"),
     (['packing.file="/nonexistent.data"'], r"packing\.file: /nonexistent\.data does not "
                                            r"exist"),
     (["system.h=-0.1"], r"system\.h must be a number in \(0, 100\]"),

@@ -40,8 +40,9 @@ def _old_key(config: dict) -> str:
         "grains": dict(config["grains"]),
         "intruder_diameter": config["intruder"]["diameter"],
         "contact": {k: config["contact"][k] for k in ("kn", "kt", "gamma_n", "gamma_t")},
+        # `relax` (issue 19) did not exist then; at its default it is not in the key
         "packing": {k: v for k, v in config["packing"].items()
-                    if k not in ("file", "store", "retries")},
+                    if k not in ("file", "store", "retries", "relax")},
         "packing_version": store.PACKING_VERSION,
     }
     text = json.dumps(parameters, sort_keys=True, separators=(",", ":"))
@@ -63,7 +64,32 @@ def test_the_spec_covers_every_key_that_decides_a_packing():
     tables = PackingSpec.from_config(cfg.defaults()).key_parameters()
     assert set(tables["system"]) == set(cfg.SCHEMA["system"])
     assert set(tables["grains"]) == set(cfg.SCHEMA["grains"])
-    assert set(tables["packing"]) == set(cfg.SCHEMA["packing"]) - {"file", "store", "retries"}
+    # `relax` only when it is not the default (test_a_fire_relaxation_has_its_own_key)
+    assert set(tables["packing"]) == set(cfg.SCHEMA["packing"]) - {"file", "store", "retries",
+                                                                     "relax"}
+
+
+def test_a_default_relaxation_keeps_the_key_of_before_and_fire_has_its_own():
+    # issue 19: `packing.relax` enters the key only when it is not the default, so every
+    # stored (viscous) packing keeps its key; the keys of before were computed at 9c03db7
+    # and checked again at 9f0cfdd, before the key existed
+    viscous = cfg.load(overrides=['packing.relax="viscous"'])
+    fire = cfg.load(overrides=['packing.relax="fire"'])
+    assert store.packing_key(viscous) == KEYS_BEFORE[()]
+    assert "relax" not in PackingSpec.from_config(viscous).key_parameters()["packing"]
+    assert PackingSpec.from_config(fire).key_parameters()["packing"]["relax"] == "fire"
+    assert PackingSpec.from_config(fire).protocol.relax == "fire"
+    assert store.packing_key(fire) != KEYS_BEFORE[()]
+
+
+def test_a_default_relaxation_keeps_the_run_fingerprint_of_before():
+    # a run's checkpoint holds `config_fingerprint`; computed at 9f0cfdd, before
+    # `packing.relax` existed: the checkpoints of runs made then are still resumed
+    from jaxgran.study.inputs import config_fingerprint
+
+    assert config_fingerprint(cfg.load()) == "e656af238e60c627"
+    assert config_fingerprint(cfg.load(overrides=['packing.relax="fire"'])) != (
+        "e656af238e60c627")
 
 
 @pytest.mark.parametrize("overrides", list(KEYS_BEFORE), ids=["default", "dumbbells"])

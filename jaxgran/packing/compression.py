@@ -31,7 +31,11 @@ The protocol, and why:
   grains, 5.3e-15 J per grain: kinetic energy is extensive, so the same per-grain agitation
   (an rms speed of about 3e-6 m/s) is the same threshold per grain at any size.
 
-A run that cannot reach the threshold within `max_relax_steps` raises `PackingError`, with
+  This is `relax = "viscous"`, the default. `relax = "fire"` (issue 19, `fire.py`) relaxes
+  with the FIRE minimizer instead, viscous damping off, until the same kinetic-energy
+  threshold holds and the net forces are balanced (`Protocol`; docs/packing.md).
+
+A run that cannot reach the threshold within `max_steps` raises `PackingError`, with
 the kinetic energy reached.
 """
 
@@ -49,6 +53,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import fire as _fire
 from ..core import bodies as rigid
 from ..core.contact import ContactParams
 from ..io.lammps_data import AtomData
@@ -64,6 +69,11 @@ from ..io.systems import WALL_DIAMETER, from_atoms, to_atoms
 
 #: the paper's relaxation threshold, 1e-9 J for 188 000 grains, per grain
 PAPER_KE_PER_GRAIN = 1e-9 / 188_000
+#: FIRE's largest time step, a multiple of `packing.dt` (`fire.py`; 1 keeps the step fixed)
+FIRE_DT_MAX = 10.0
+#: FIRE stops when the largest net force on a grain is at most this fraction of the mean
+#: contact force (`fire.force_balance`)
+FIRE_FORCE_TOL = 1e-2
 
 
 class PackingError(RuntimeError):
@@ -75,9 +85,24 @@ class PackingError(RuntimeError):
         self.report = report
 
 
+#: the relaxations `Protocol.relax` may name (config key `packing.relax`)
+RELAXATIONS = ("viscous", "fire")
+
+
 @dataclasses.dataclass(frozen=True)
 class Protocol:
-    """Knobs of the compression and relaxation (config table `[packing]`)."""
+    """Knobs of the compression and relaxation (config table `[packing]`).
+
+    `relax` chooses the relaxation after the compression: `"viscous"` (the default, and how
+    every stored packing was made) runs the engine with the background damping `viscous`
+    until the kinetic energy is below `ke_per_grain` per grain; `"fire"` runs the FIRE
+    minimizer on the same engine step (`fire.py`: viscous damping off, velocities mixed
+    towards the forces, frozen on an uphill step) until the kinetic energy is below the same
+    threshold and the largest net force on a grain is at most `fire_force_tol` of the mean
+    contact force, with a time step from `dt` up to `fire_dt_max x dt` (1: fixed at `dt`).
+    The `fire_*` knobs are not config keys; like `relax_chunk` they stay at their defaults
+    for packings made from a config.
+    """
 
     strain_rate: float = 5.0  # 1/s: the fastest the gap may shrink (exp(-strain_rate t))
     mu: float = 0.0  # friction during compression and relaxation
@@ -89,6 +114,13 @@ class Protocol:
     relax_chunk: int = 2000  # steps between two kinetic-energy checks while relaxing
     max_steps: int = 2_000_000  # compression and relaxation together
     dt: float = 2e-6
+    relax: str = "viscous"  # or "fire" (see above)
+    fire_dt_max: float = FIRE_DT_MAX  # FIRE's largest step, a multiple of `dt`
+    fire_force_tol: float = FIRE_FORCE_TOL  # FIRE stops at max |F| <= this x mean contact force
+
+    def __post_init__(self):
+        if self.relax not in RELAXATIONS:
+            raise ValueError(f'packing.relax must be "viscous" or "fire", got {self.relax!r}')
 
 
 def _largest_overlap(state: State, system: System, lists: ContactLists, params) -> dict:
@@ -182,6 +214,20 @@ def packing_atoms(state: State, system: System, layout, template: AtomData, h: f
 CHECKPOINT_EVERY = 20_000
 
 
+def protocol_knobs(protocol: Protocol) -> dict:
+    """The protocol's fields, without `relax` and the `fire_*` knobs when `relax` is the
+    default: a viscous protocol is what it was before the option existed, so the fingerprints
+    of checkpoints written then still match.
+
+    **Returns:** a dict of field name to value.
+    """
+    knobs = dataclasses.asdict(protocol)
+    if protocol.relax == Protocol.relax:
+        for name in ("relax", "fire_dt_max", "fire_force_tol"):
+            del knobs[name]
+    return knobs
+
+
 def _fingerprint(atoms: AtomData, h: float, protocol: Protocol, params: ContactParams,
                  areal_density: float, inertia: str) -> str:
     """What a compression's result depends on: its loose packing and its knobs. A checkpoint
@@ -190,7 +236,7 @@ def _fingerprint(atoms: AtomData, h: float, protocol: Protocol, params: ContactP
     for array in (atoms.ids, atoms.types, atoms.molecule, atoms.position, atoms.diameter,
                   atoms.velocity, atoms.omega):
         digest.update(np.ascontiguousarray(array).tobytes())
-    knobs = dict(h=h, box=list(atoms.box), protocol=dataclasses.asdict(protocol),
+    knobs = dict(h=h, box=list(atoms.box), protocol=protocol_knobs(protocol),
                  params={k: float(v) for k, v in dataclasses.asdict(params).items()},
                  areal_density=areal_density, inertia=inertia)
     digest.update(json.dumps(knobs, sort_keys=True).encode())
@@ -269,6 +315,26 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         return (state, lists, info.rebuilds, float(samples["max_overlap"][-1]),
                 float(samples["kinetic_energy"][-1]))
 
+    fire_mode = protocol.relax == "fire"
+    fire_params = dataclasses.replace(params, viscous=0.0)  # FIRE's own damping replaces it
+    adaptive = protocol.fire_dt_max > 1.0
+
+    def advance_fire(state, lists, fire, n_steps, setup):
+        if setup:  # the compression's forces hold the viscous term: evaluate without it
+            state = evaluate(state, system, lists, fire_params, dt, False)
+        try:
+            state, lists, fire, n_builds = _fire.advance(
+                state, system, lists, fire_params, fire, n_steps, protocol.stage_steps, skin,
+                protocol.fire_dt_max * dt, adaptive)
+        except _fire.OutranSkin as err:
+            give_up(str(err))
+        if not bool(jnp.all(jnp.isfinite(state.particles.position))):
+            give_up("FIRE relaxation gave non-finite positions")
+        overlap, energy = (float(v) for v in _status(state, system, lists))
+        balance = tuple(float(v) for v in _fire.force_balance(state, system, lists,
+                                                              fire_params.kn))
+        return state, lists, fire, n_builds, overlap, energy, balance
+
     def give_up(what):
         raise PackingError(
             f"{what} within packing.max_steps = {protocol.max_steps} (walls at "
@@ -316,7 +382,9 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
             rebuilds=rebuilds, stuck=stuck, phase=phase_now, first=first,
             compression_steps=compression_steps, overlap=overlap, energy=energy,
             policy=dataclasses.asdict(policy),
-            wall_time_s=earlier_s + time.perf_counter() - t0))
+            wall_time_s=earlier_s + time.perf_counter() - t0,
+            **({} if not (fire_mode and phase_now == "relax")
+               else dict(fire=fire.as_json(), balance=list(balance)))))
 
     while phase == "compress" and half_gap > target * (1 + 1e-12):
         if steps >= protocol.max_steps:
@@ -376,11 +444,31 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         compression_steps = steps
         overlap, energy = (float(v) for v in _status(state, system, lists))
         phase = "relax"
-    while energy >= threshold:
+    if fire_mode:
+        # the FIRE relaxation's own state, carried in the checkpoint (`save`)
+        fire = (_fire.Fire(**book["fire"]) if resumed is not None and "fire" in book
+                else _fire.Fire(dt=dt))
+        balance = (tuple(book["balance"]) if resumed is not None and "balance" in book
+                   else (math.inf, 0.0))  # not measured yet: not balanced
+
+    def relaxed() -> bool:
+        # `not >=`: the viscous loop's test as it always was (`while energy >= threshold`)
+        calm = not energy >= threshold
+        # FIRE: a check just after a freeze has no kinetic energy whatever the forces
+        return calm and (not fire_mode or balance[0] <= protocol.fire_force_tol * balance[1])
+
+    while not relaxed():
         if steps >= protocol.max_steps:
             give_up(f"relaxation did not bring the kinetic energy below {threshold:.3g} J "
-                    f"(packing.ke_per_grain = {protocol.ke_per_grain:g} J x {n_grains} grains)")
-        state, lists, n_builds, overlap, energy = advance(state, lists, relax_chunk, first)
+                    f"(packing.ke_per_grain = {protocol.ke_per_grain:g} J x {n_grains} grains)"
+                    + ("" if not fire_mode else
+                       f" with the largest net force on a grain at most "
+                       f"{protocol.fire_force_tol:g} of the mean contact force"))
+        if fire_mode:
+            state, lists, fire, n_builds, overlap, energy, balance = advance_fire(
+                state, lists, fire, relax_chunk, first)
+        else:
+            state, lists, n_builds, overlap, energy = advance(state, lists, relax_chunk, first)
         first = False
         rebuilds += n_builds
         steps += relax_chunk
@@ -388,13 +476,19 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
             save("relax")
         if progress is not None:
             progress(f"relaxation: {steps - compression_steps} steps, kinetic energy "
-                     f"{energy:.3g} J (threshold {threshold:.3g} J)")
+                     f"{energy:.3g} J (threshold {threshold:.3g} J)"
+                     + ("" if not fire_mode else
+                        f", largest force {balance[0]:.3g} N of a mean contact force "
+                        f"{balance[1]:.3g} N, FIRE dt {float(fire.dt):.3g} s"))
     out = packing_atoms(state, system, layout, atoms, h)
     report = dict(steps=steps, compression_steps=compression_steps,
                   relax_steps=steps - compression_steps, kinetic_energy=energy,
                   threshold=threshold, max_overlap=overlap,
                   wall_speed=protocol.strain_rate * target, rebuilds=rebuilds,
                   wall_time_s=earlier_s + time.perf_counter() - t0)
+    if fire_mode:
+        report.update(relax="fire", largest_force=balance[0], mean_contact_force=balance[1],
+                      fire_dt=float(fire.dt))
     if folder is not None:
         shutil.rmtree(folder, ignore_errors=True)
     return out, report

@@ -26,6 +26,11 @@ if TYPE_CHECKING:  # compression imports JAX; importing the spec should stay che
 PROTOCOL_KEYS = ("strain_rate", "mu", "viscous", "ke_per_grain", "overlap_limit",
                  "stage_ke_per_grain", "stage_steps", "max_steps", "dt")
 
+#: `packing.relax`, the relaxation (`Protocol.relax`): a `Protocol` field and a config key,
+#: but not in `PROTOCOL_KEYS`, because it enters the store key only when it is not the
+#: default (`key_parameters`): a packing relaxed the default way keeps the key it always had
+RELAX_KEY = "relax"
+
 #: the `[packing]` keys of the homogeneity check, without their `homogeneity_` prefix
 HOMOGENEITY_KEYS = ("cell", "band", "margin", "tolerance")
 
@@ -93,7 +98,7 @@ class PackingSpec:
             intruder_diameter=config["intruder"]["diameter"],
             **{k: c[k] for k in CONTACT_KEYS},
             insert_phi=p["insert_phi"],
-            protocol=Protocol(**{k: p[k] for k in PROTOCOL_KEYS}),
+            protocol=Protocol(**{k: p[k] for k in PROTOCOL_KEYS}, relax=p[RELAX_KEY]),
             **{f"homogeneity_{k}": p[f"homogeneity_{k}"] for k in HOMOGENEITY_KEYS},
             retries=p["retries"], store=p["store"])
 
@@ -101,9 +106,15 @@ class PackingSpec:
         """The values that decide the packing, laid out as the store has always keyed them
         (tables `system`, `grains`, `contact`, `packing` and `intruder_diameter`; the store
         adds the code version): a changed layout would orphan every stored packing.
+        `packing.relax` is in it only when it is not the default `"viscous"`, so the key of a
+        default packing is the one it had before the option existed.
 
         **Returns:** a dict of plain values (JSON-ready).
         """
+        from .compression import Protocol
+
+        relax = self.protocol.relax
+        extra = {} if relax == Protocol.relax else {RELAX_KEY: relax}
         return {
             "system": {k: getattr(self, k) for k in
                        ("phi", "dumbbell_fraction", "lx", "h", "polydispersity", "seed")},
@@ -114,7 +125,7 @@ class PackingSpec:
             "packing": {"insert_phi": self.insert_phi,
                         **{k: getattr(self.protocol, k) for k in PROTOCOL_KEYS},
                         **{f"homogeneity_{k}": getattr(self, f"homogeneity_{k}")
-                           for k in HOMOGENEITY_KEYS}},
+                           for k in HOMOGENEITY_KEYS}, **extra},
         }
 
 

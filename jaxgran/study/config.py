@@ -34,7 +34,7 @@ from ..core.bodies import AREAL_DENSITY, INERTIA, INERTIA_PREFACTOR
 from ..core.contact import ContactParams
 from ..io import atomic
 from ..packing import homogeneity as _homogeneity
-from ..packing.compression import Protocol
+from ..packing.compression import RELAXATIONS, Protocol
 
 
 class ConfigError(ValueError):
@@ -172,6 +172,11 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "max_steps": _i(_PROTOCOL.max_steps, 1, None,
                         doc="most steps of compression and relaxation"),
         "dt": _f(_PROTOCOL.dt, 0.0, 1e-3, low_open=True, doc="time step during packing (s)"),
+        "relax": Key(_PROTOCOL.relax, "str", choices=RELAXATIONS,
+                     doc="relaxation after the compression: 'viscous' (damped until the "
+                         "kinetic energy is below the threshold; the study's packings) or "
+                         "'fire' (FIRE minimizer until the kinetic energy is below it and "
+                         "the net forces are balanced; docs/packing.md)"),
         "homogeneity_cell": _f(_homogeneity.CELL, 0.0, None, low_open=True, doc="grid cell (m)"),
         "homogeneity_band": _f(_homogeneity.BAND, 0.0, None, low_open=True, doc="band width (m)"),
         "homogeneity_margin": _f(_homogeneity.WALL_MARGIN, 0.0, None,

@@ -118,7 +118,8 @@ def velocity_note(atoms, source: str, areal_density: float = AREAL_DENSITY,
 def config_fingerprint(config: dict) -> str:
     """A short hash of everything in a resolved config that decides a run's trajectory and
     its analyses: every table but `[output]`, without `packing.file` and `packing.store`
-    (where the packing was read from; a resumed run reads its own copy). Stored in a
+    (where the packing was read from; a resumed run reads its own copy) and without
+    `packing.relax` when it is the default. Stored in a
     checkpoint, so that `resume` can refuse a checkpoint of another config."""
     import hashlib
 
@@ -127,6 +128,10 @@ def config_fingerprint(config: dict) -> str:
     kept = {table: dict(keys) for table, keys in config.items() if table != "output"}
     for key in ("file", "store"):
         kept.get("packing", {}).pop(key, None)
+    # `packing.relax` at its default is left out, so that the checkpoints of runs made before
+    # the key existed keep their fingerprint
+    if kept.get("packing", {}).get("relax") == "viscous":
+        del kept["packing"]["relax"]
     return hashlib.sha256(dumps(kept).encode()).hexdigest()[:16]
 
 
