@@ -116,7 +116,7 @@ def main():
     if a.table:
         with open(RESULTS) as fh:
             rows = [json.loads(line) for line in fh if line.strip()]
-        rows.sort(key=lambda r: (r["phi_target"], r["seed"], r["relax"] != "viscous"))
+        rows.sort(key=lambda r: (r["lx"], r["phi_target"], r["seed"], r["relax"] != "viscous"))
         print(HEADER)
         for row in rows:
             print(row_text(row))

@@ -111,6 +111,18 @@ def test_an_uphill_step_freezes_every_velocity_and_cuts_the_step():
     assert (float(after.dt), float(after.alpha), int(after.n_positive)) == (5e-6, 0.1, 0)
 
 
+def test_no_force_anywhere_freezes_without_cutting_the_step():
+    # P = 0: a packing without contacts; a cut at every step would shrink dt to nothing
+    system, state = _moving_state(2)
+    p, b = state.particles, state.bodies
+    state = replace(state, particles=replace(p, force=0 * p.force, torque=0 * p.torque),
+                    bodies=replace(b, force=0 * b.force, torque=0 * b.torque))
+    frozen, after = fire.fire_update(state, system, fire.Fire(dt=1e-5, alpha=0.05,
+                                                              n_positive=40), 2e-5, True)
+    assert not np.any(frozen.bodies.velocity) and not np.any(frozen.particles.spin)
+    assert (float(after.dt), float(after.alpha), int(after.n_positive)) == (1e-5, 0.05, 0)
+
+
 def test_a_fire_relaxation_stops_at_rest_and_in_force_balance():
     atoms, report = relaxed()
     assert report["relax"] == "fire" and report["kinetic_energy"] < report["threshold"]

@@ -9,14 +9,20 @@ viscous damping off, followed by FIRE's velocity update:
     v <- (1 - alpha) v + alpha |u| / |g| F / m,   w <- (1 - alpha) w + alpha |u| / |g| tau / I
     |u|^2 = sum m v^2 + I w^2 = 2 KE,   |g|^2 = sum |F|^2 / m + tau^2 / I
     P > 0 for more than N_min steps:  dt <- min(f_inc dt, dt_max),  alpha <- f_alpha alpha
-    P <= 0:                           dt <- f_dec dt,  alpha <- alpha_start,  every v, w <- 0
+    P < 0:                            dt <- f_dec dt,  alpha <- alpha_start,  every v, w <- 0
+    P = 0:                            every v, w <- 0 (dt and alpha kept)
 
 The mixing acts on all degrees of freedom at once, in the mass-weighted coordinates
 `u = sqrt(m) v` (rotations `sqrt(I) w`), whose force is `g = F / sqrt(m)` (`tau / sqrt(I)`):
-there `P = g . u` is the same power as above, `|u|` the kinetic energy's norm, and turning
-`u` towards `g` keeps `|u|` (units of translation and rotation never mix). The forces are the
-ones the engine integrates with (contact springs and contact damping; no viscous term), so `P`
-is `dKE/dt` of the integrated motion.
+there `P = g . u` is the same power as above, `|u|` the kinetic energy's norm, and `u` is
+mixed with a vector of its own length along `g` (units of translation and rotation never
+mix). The forces are the ones the engine integrates with (contact springs and contact damping;
+no viscous term), so `P` is the rate of work of the forces on the integrated motion.
+
+`P = 0` exactly is Bitzek et al.'s uphill case too; here it only freezes: it happens where no
+grain feels a force (a packing without contacts, at rest at once), and cutting `dt` there at
+every step would shrink it to ~1e-24 s within a hundred steps, to be grown back by 1.1 a step
+once a contact forms.
 
 The time step. `dt` starts at the engine's `packing.dt`; with `Protocol.fire_dt_max` = 1 it
 stays there (FIRE then only mixes and freezes; `f_inc` and `f_dec` do nothing), above 1 it
@@ -133,14 +139,13 @@ def fire_update(state: State, system: System, fire: Fire, dt_max, adaptive: bool
     v_body = keep * b.velocity + push * b.force / system.body_mass[:, None]
     w_body = keep * b.spin + push * b.torque / system.body_inertia
     state = _set_velocities(state, system, v_disk, w_disk, v_body, w_body)
-    positive = power > 0
+    positive, uphill = power > 0, power < 0
     n_positive = jnp.where(positive, fire.n_positive + 1, 0)
     grow = positive & (n_positive > N_MIN)
     dt = fire.dt
     if adaptive:
-        dt = jnp.where(grow, jnp.minimum(F_INC * dt, dt_max),
-                       jnp.where(positive, dt, F_DEC * dt))
-    alpha = jnp.where(grow, F_ALPHA * fire.alpha, jnp.where(positive, fire.alpha, ALPHA_START))
+        dt = jnp.where(grow, jnp.minimum(F_INC * dt, dt_max), jnp.where(uphill, F_DEC * dt, dt))
+    alpha = jnp.where(grow, F_ALPHA * fire.alpha, jnp.where(uphill, ALPHA_START, fire.alpha))
     return state, Fire(dt=dt, alpha=alpha, n_positive=n_positive)
 
 
