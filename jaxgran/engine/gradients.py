@@ -33,6 +33,8 @@ Parameters (`wrt`): the contact law's `mu`, `kn`, `kt`, `gamma_n`, `gamma_t`; th
 velocity `V` and diameter `D` (its mass follows `rho_A pi D^2 / 4`); the areal density
 `rho_A` (every mass and moment of inertia scales with it). Changing V at a window that does
 not start at t = 0 keeps the intruder's current position (its origin moves instead).
+
+For a reader: `docs/gradients.md` (what is differentiated, over what window it means anything).
 """
 
 from __future__ import annotations

@@ -61,6 +61,8 @@ Uncertainties are those of least squares: `cov = s^2 (J^T J)^-1` at the optimum,
 sum to the misfit, positions included). They treat the residuals as
 independent, which samples of a correlated series are not, and for a series made by the same
 model (a LAMMPS run of the same law) they are the size of the round-off between the codes.
+
+For a reader, with the gradients it rests on and `jaxgran sens`: `docs/gradients.md`.
 """
 
 from __future__ import annotations
