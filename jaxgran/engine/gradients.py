@@ -1,8 +1,9 @@
 """Gradients of windowed time averages (the mean drag first) with respect to physical
 parameters and to the initial state, by `jax.grad` through the time loop.
 
-    value, grads = drag_gradient(state, system, params, dt, n_chunks, chunk_steps,
-                                 sample_every, wrt=("mu", "kn"))
+    value, grads, final_state = drag_gradient(state, system, lists, params, dt, n_chunks,
+                                              chunk_samples, sample_every, skin,
+                                              wrt=("mu", "kn"))
 
 The differentiable loop is a nested scan: an outer `lax.scan` over chunks, each chunk
 `jax.checkpoint`ed, so that the backward pass stores one state per chunk and recomputes the
