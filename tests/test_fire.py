@@ -220,6 +220,25 @@ def test_fire_and_viscous_relax_the_same_compression(phi, seed):
     # the relaxation moves grains far less than a cell: the homogeneity profile is the same
     assert fire_row["homogeneity_worst"] == pytest.approx(viscous["homogeneity_worst"],
                                                          abs=2e-3)
-    # FIRE relaxes further (RESULTS.md): never more stress or contacts than the viscous stop
-    assert fire_row["pressure"] <= viscous["pressure"] + 1e-12
-    assert fire_row["z"] <= viscous["z"]
+    if phi < 0.81:  # both at rest with (next to) no contact: the same kind of packing
+        for row in (viscous, fire_row):
+            assert row["z"] < 0.1 and row["pressure"] < 1e-6
+    else:  # FIRE relaxes the stressed network the viscous threshold stops (RESULTS.md)
+        assert fire_row["z"] < viscous["z"] and fire_row["pressure"] < 1e-2 * viscous["pressure"]
+
+
+def test_a_fire_packing_from_a_config_is_stored_under_its_own_key(tmp_path):
+    from jaxgran import config as cfg
+    from jaxgran.packing import make_packing, store
+
+    base = ["system.lx=0.2", "system.h=0.08", "intruder.diameter=0.03", "system.phi=0.8",
+            "system.seed=2", "packing.strain_rate=50", f'packing.store="{tmp_path}"']
+    config = cfg.load(overrides=base + ['packing.relax="fire"'])
+    atoms, record = make_packing(config)
+    assert not record["from_store"] and record["report"]["relax"] == "fire"
+    key = store.packing_key(config)
+    assert key != store.packing_key(cfg.load(overrides=base))
+    assert (tmp_path / f"{key}.data").exists()
+    again, record = make_packing(config)
+    assert record["from_store"]
+    np.testing.assert_allclose(again.position, atoms.position, rtol=0, atol=1e-12)
