@@ -84,3 +84,19 @@ def test_without_the_whole_run_gradient_the_estimate_and_the_run_mean_remain(lat
         assert "gradient" not in entry
         assert entry["estimate"] == full["parameters"][key]["estimate"]  # the same windows
     assert "warning" not in short
+
+
+def test_a_window_whose_lists_do_not_hold_is_run_again_with_shorter_chunks(lattice_config,
+                                                                          tmp_path, monkeypatch):
+    # at 0.9 m/s the intruder moves 0.71 mm in a chunk of 200 steps here and 0.355 mm in one
+    # of 100, more than half the skin (0.35 mm): the first two tries are refused, the third
+    # (chunks of 50 steps) holds, and gives what chunks of 50 steps give at once
+    config = cfg.load(overrides=lattice_config + ["intruder.velocity=0.9"])
+    retried = sensitivity.sensitivity(config, ["contact.mu"], tmp_path / "a", quiet=True)
+    monkeypatch.setattr(sensitivity, "CHUNK_STEPS", (50,))
+    direct = sensitivity.sensitivity(config, ["contact.mu"], tmp_path / "b", quiet=True)
+    assert retried["parameters"] == direct["parameters"]
+    assert retried["drag_mean"] == direct["drag_mean"]
+    monkeypatch.setattr(sensitivity, "CHUNK_STEPS", (200,))
+    with pytest.raises(sensitivity.ListsDidNotHold, match="more than skin/2"):
+        sensitivity.sensitivity(config, ["contact.mu"], tmp_path / "c", quiet=True)

@@ -55,7 +55,7 @@ from ..core.neighbors import max_displacement_sq
 from ..core.state import State, System, replace
 from ..process.precision import check_float64
 
-__all__ = ["PARAMETERS", "apply_parameters", "check_lists", "drag_gradient",
+__all__ = ["PARAMETERS", "ListsDidNotHold", "apply_parameters", "check_lists", "drag_gradient",
            "parameter_values", "window_mean_drag", "window_series"]
 
 #: the continuous parameters a gradient can be taken with respect to
@@ -283,17 +283,29 @@ def window_series(theta: dict, state: State, system: System, lists, params: Cont
                    tuple(sorted(base.items())), rows)
 
 
+class ListsDidNotHold(ValueError):
+    """A differentiated window's lists may have missed a contact: `overflow` (a rebuild
+    overflowed their capacities: allocate them with more room) or not (a particle moved more
+    than skin/2 within a chunk: use shorter chunks or a wider skin)."""
+
+    def __init__(self, message: str, overflow: bool):
+        super().__init__(message)
+        self.overflow = overflow
+
+
 def check_lists(moved_sq: float, overflow: bool, skin: float) -> None:
-    """Refuse a result computed on lists that may have missed a contact (`ValueError`)."""
+    """Refuse a result computed on lists that may have missed a contact (`ListsDidNotHold`)."""
     _check_lists(moved_sq, overflow, skin)
 
 
 def _check_lists(moved_sq: float, overflow: bool, skin: float) -> None:
     if overflow:
-        raise ValueError("a rebuild inside the gradient window overflowed the lists' "
-                         "capacities (or needed a larger cutoff than they were allocated "
-                         "with): allocate the lists with more room, at this skin")
+        raise ListsDidNotHold("a rebuild inside the gradient window overflowed the lists' "
+                              "capacities (or needed a larger cutoff than they were "
+                              "allocated with): allocate the lists with more room, at this "
+                              "skin", overflow=True)
     if moved_sq > (0.5 * skin) ** 2:
-        raise ValueError(f"a particle moved {np.sqrt(moved_sq):.3g} m from a chunk's lists "
-                         f"(more than skin/2 = {0.5 * skin:g} m), so contacts may have been "
-                         "missed: use shorter chunks or a wider skin")
+        raise ListsDidNotHold(f"a particle moved {np.sqrt(moved_sq):.3g} m from a chunk's "
+                              f"lists (more than skin/2 = {0.5 * skin:g} m), so contacts may "
+                              "have been missed: use shorter chunks or a wider skin",
+                              overflow=False)

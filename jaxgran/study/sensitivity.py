@@ -29,7 +29,7 @@ from ..io import atomic, run_folder
 from . import config as cfg
 from . import experiment
 from ..core import neighbors as nl
-from ..engine.gradients import drag_gradient
+from ..engine.gradients import ListsDidNotHold, drag_gradient
 from ..engine.simulation import default_skin, simulate
 from ..core.state import replace
 
@@ -38,6 +38,12 @@ __all__ = ["KEYS", "TRUSTED_STEPS", "gradient_lists", "parse_wrt", "sensitivity"
 #: windows longer than this (steps at the paper's dt) are where trajectory gradients were
 #: measured to separate from finite differences (benchmarks/RESULTS.md, issue 7)
 TRUSTED_STEPS = 2000
+
+#: what a gradient is tried again with when its lists did not hold (`ListsDidNotHold`): more
+#: room (x `gradient_lists`'s) after an overflow, shorter chunks (at most these many steps)
+#: after a particle outran half the skin within one
+ROOM = (1.0, 2.0, 4.0)
+CHUNK_STEPS = (200, 100, 50)
 
 #: config keys a sensitivity can be taken of, and their names in `gradients.PARAMETERS`
 KEYS = {"contact.mu": "mu", "contact.kn": "kn", "contact.kt": "kt",
@@ -111,17 +117,13 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
     travelled = v * dt * every * np.arange(1, total + 1)
     mask = (travelled >= run["transient"]).astype(np.float64)
     skin = default_skin(system)
-    lists, state = gradient_lists(state, system, skin)
-    chunk = chunk_samples_for(total, every)
     rho = config["grains"]["areal_density"]
     say(f"jaxgran sens: d drag_mean / d {', '.join(keys)} over {steps} steps "
         f"({system.n_grains} grains)")
     t0 = time.perf_counter()
     if whole_run:
-        value, grads, _ = drag_gradient(state, system, lists, params, dt,
-                                        n_chunks=total // chunk, chunk_samples=chunk,
-                                        sample_every=every, skin=skin, wrt=names,
-                                        areal_density=rho, mask=mask, setup=True)
+        value, grads, _ = _gradient(state, system, params, dt, total, every, skin, names, rho,
+                                    mask=mask, setup=True, say=say)
     else:
         _, _, samples, _ = simulate(state, system, params, dt, steps, sample_every=every,
                                     skin=skin)
@@ -139,8 +141,8 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
             "(--windows) or differences of runs with error bars. Over so many steps round-off "
             "also makes this run's trajectory, and so drag_mean, another realization than "
             "`jaxgran run`'s (equal within the scatter, not to round-off).")
-    estimates = _window_estimates(config, state, system, lists, params, names, skin, mask,
-                                  windows, window_steps, rho) if windows else {}
+    estimates = _window_estimates(config, state, system, params, names, skin, mask,
+                                  windows, window_steps, rho, say) if windows else {}
     for key, name in zip(keys, names, strict=True):
         table, field = key.split(".")
         entry = dict(value=float(config[table][field] if not isinstance(config[table][field],
@@ -155,8 +157,39 @@ def sensitivity(config: dict, keys: list[str], out_dir: str | Path | None = None
     return result
 
 
-def _window_estimates(config, state, system, lists, params, names, skin, mask, windows,
-                      window_steps, rho) -> dict:
+def _gradient(state, system, params, dt, total, every, skin, names, rho, mask=None,
+              setup=False, springs_from=None, say=print):
+    """`drag_gradient` over `total` samples of `every` steps from `state`, on lists made here
+    (`gradient_lists`; the springs carried from the lists `springs_from` where given), tried
+    again with more room (`ROOM`) or shorter chunks (`CHUNK_STEPS`) while its lists do not
+    hold. **Returns:** `(value, grads, final_state)`; **Raises:** `ListsDidNotHold` when the
+    last try did not hold either."""
+    room, length = 0, 0
+    while True:
+        lists, at = gradient_lists(state, system, skin, ROOM[room])
+        if springs_from is not None:
+            at = replace(at, springs=nl.carry_springs(springs_from, lists, state.springs))
+        chunk = chunk_samples_for(total, every, CHUNK_STEPS[length])
+        try:
+            return drag_gradient(at, system, lists, params, dt, n_chunks=total // chunk,
+                                 chunk_samples=chunk, sample_every=every, skin=skin, wrt=names,
+                                 areal_density=rho, mask=mask, setup=setup)
+        except ListsDidNotHold as err:
+            if err.overflow and room + 1 < len(ROOM):
+                room += 1
+                change = f"lists with {ROOM[room]:g}x the room"
+            elif not err.overflow and any(
+                    chunk_samples_for(total, every, n) < chunk for n in CHUNK_STEPS[length + 1:]):
+                while chunk_samples_for(total, every, CHUNK_STEPS[length]) >= chunk:
+                    length += 1
+                change = f"chunks of at most {CHUNK_STEPS[length]} steps"
+            else:
+                raise
+            say(f"  ({err}; again, with {change})")
+
+
+def _window_estimates(config, state, system, params, names, skin, mask, windows,
+                      window_steps, rho, say=print) -> dict:
     """Gradients of `windows` short windows started along the run, mean and standard error."""
     run = config["run"]
     dt, every = run["dt"], run["sample_every"]
@@ -170,7 +203,6 @@ def _window_estimates(config, state, system, lists, params, names, skin, mask, w
         raise cfg.ConfigError(f"{windows} windows of {window_steps} steps do not fit in the "
                               f"averaged part of the run ({steps - first} steps)")
     spacing = max(window_steps, ((steps - first) // windows) // every * every)
-    chunk = chunk_samples_for(window_steps // every, every)
     # the forward run, stopping at each window's start
     starts = [first + k * spacing for k in range(windows)]
     current, current_lists, done = state, None, 0
@@ -181,13 +213,8 @@ def _window_estimates(config, state, system, lists, params, names, skin, mask, w
                                                     sample_every=every, skin=skin,
                                                     lists=current_lists, setup=done == 0)
             done = start
-        lists_here, at = gradient_lists(current, system, skin)
-        at = replace(at, springs=nl.carry_springs(current_lists, lists_here, current.springs)
-                     if current_lists is not None else at.springs)
-        _, grads, _ = drag_gradient(at, system, lists_here, params, dt,
-                                    n_chunks=window_steps // every // chunk, chunk_samples=chunk,
-                                    sample_every=every, skin=skin, wrt=names,
-                                    areal_density=rho, setup=done == 0)
+        _, grads, _ = _gradient(current, system, params, dt, window_steps // every, every, skin,
+                                names, rho, setup=done == 0, springs_from=current_lists, say=say)
         for name in names:
             values[name].append(grads[name])
     out = {}
