@@ -27,7 +27,7 @@ import jaxgran
 
 jaxgran.setup()  # float64 and the cores
 from jaxgran import homogeneity  # noqa: E402
-from jaxgran.compression import Protocol, compress  # noqa: E402
+from jaxgran.compression import PackingError, Protocol, compress  # noqa: E402
 from jaxgran.core.contact import ContactParams  # noqa: E402
 from jaxgran.io.lammps_data import TYPE_DISK, TYPE_LOBE, TYPE_WALL  # noqa: E402
 from jaxgran.io.systems import from_atoms  # noqa: E402
@@ -64,10 +64,12 @@ def balance(atoms, params: ContactParams):
     return tuple(float(v) for v in force_balance(state, system, lists, params.kn))
 
 
-def one_case(phi: float, seed: int, relax: str, lx: float, h: float, diameter: float) -> dict:
-    """Insert, compress and relax one packing; **Returns:** its row (a dict)."""
+def one_case(phi: float, seed: int, relax: str, lx: float, h: float, diameter: float,
+             fraction: float = 0.5) -> dict:
+    """Insert (`fraction` of the grains dumbbells), compress and relax one packing;
+    **Returns:** its row (a dict)."""
     h0 = insertion_height(lx, h, phi, 0.45, diameter)
-    loose = random_insertion(lx, h0, 0.45, 0.5, intruder_diameter=diameter, seed=seed)
+    loose = random_insertion(lx, h0, 0.45, fraction, intruder_diameter=diameter, seed=seed)
     contact = ContactParams()
     t0 = time.perf_counter()
     atoms, report = compress(loose, h, Protocol(relax=relax), contact)
@@ -78,6 +80,7 @@ def one_case(phi: float, seed: int, relax: str, lx: float, h: float, diameter: f
     largest, typical = balance(atoms, dataclasses.replace(contact, mu=0.0))
     check = homogeneity.check(atoms, h)
     return dict(phi_target=phi, seed=seed, relax=relax, lx=lx, h=h, grains=grains,
+                dumbbell_fraction=fraction,
                 compression_steps=report["compression_steps"],
                 relax_steps=report["relax_steps"], phi=grain_area_fraction(atoms, h),
                 max_overlap=max(over["grain"], over["wall"], over["intruder"]),
@@ -89,7 +92,8 @@ def one_case(phi: float, seed: int, relax: str, lx: float, h: float, diameter: f
 
 
 def row_text(row: dict) -> str:
-    return (f"| {row['phi_target']:.2f} | {row['seed']} | {row['relax']} | {row['grains']} | "
+    return (f"| {row.get('dumbbell_fraction', 0.5):g} | {row['phi_target']:.2f} | {row['seed']} | "
+            f"{row['relax']} | {row['grains']} | "
             f"{row['compression_steps']} | {row['relax_steps']} | {row['phi']:.5f} | "
             f"{row['max_overlap']:.2g} | {row['z']:.2f} | {row['pressure']:.3g} | "
             f"{row['force_ratio']:.2g} | "
@@ -97,10 +101,11 @@ def row_text(row: dict) -> str:
             f"| {row['ke_per_grain']:.2g} | {row['seconds']:.0f} |")
 
 
-HEADER = ("| phi | seed | relax | grains | compression steps | relaxation steps | phi reached | "
+HEADER = ("| dumbbells | phi | seed | relax | grains | compression steps | relaxation steps | "
+          "phi reached | "
           "largest overlap / r | z | wall pressure (N/m) | max net force / mean contact force | "
           "homogeneity (worst band) | KE per grain (J) | seconds |\n"
-          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
 
 
 def main():
@@ -111,12 +116,14 @@ def main():
     ap.add_argument("--lx", type=float, default=0.4)
     ap.add_argument("--h", type=float, default=0.13)
     ap.add_argument("--diameter", type=float, default=0.05)
+    ap.add_argument("--fraction", type=float, default=0.5, help="dumbbell fraction")
     ap.add_argument("--table", action="store_true", help="print the rows stored so far")
     a = ap.parse_args()
     if a.table:
         with open(RESULTS) as fh:
             rows = [json.loads(line) for line in fh if line.strip()]
-        rows.sort(key=lambda r: (r["lx"], r["phi_target"], r["seed"], r["relax"] != "viscous"))
+        rows.sort(key=lambda r: (r["lx"], r.get("dumbbell_fraction", 0.5), r["phi_target"],
+                                 r["seed"], r["relax"] != "viscous"))
         print(HEADER)
         for row in rows:
             print(row_text(row))
@@ -125,7 +132,12 @@ def main():
     for phi in (float(v) for v in a.phis.split(",")):
         for seed in (int(v) for v in a.seeds.split(",")):
             for relax in a.relax.split(","):
-                row = one_case(phi, seed, relax, a.lx, a.h, a.diameter)
+                try:
+                    row = one_case(phi, seed, relax, a.lx, a.h, a.diameter, a.fraction)
+                except PackingError as err:  # the compression arrested short of phi: a result
+                    print(f"| {a.fraction:g} | {phi:.2f} | {seed} | {relax} | {err} |",
+                          flush=True)
+                    continue
                 print(row_text(row), flush=True)
                 with open(RESULTS, "a") as fh:
                     fh.write(json.dumps(row) + "\n")
