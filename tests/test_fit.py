@@ -42,18 +42,25 @@ def config_for(data, **contact):
 
 @pytest.mark.lammps
 @pytest.mark.skipif(not lammps_available(), reason="LAMMPS unavailable")
-def test_fit_recovers_the_parameters_of_a_lammps_run(tmp_path):
+def lammps_target(tmp_path, dump_every=None):
+    """LAMMPS run on the squeezed box at `TRUE`'s values: `(atoms, data file, target)`, the
+    target LAMMPS's own fix ave/time file (every step from 0) cut to every 10th step; with
+    `dump_every`, LAMMPS's dump of every atom is `tmp_path/lammps/dump.atoms`."""
     atoms = squeezed_box()
     data = tmp_path / "box.data"
     write_data(data, atoms)
     model = LammpsModel(kn=TRUE["kn"], kt=2.456e9, gamma_n=TRUE["gamma_n"], gamma_t=8.0e6,
                         mu=TRUE["mu"], dt=DT, inertia="disk", intruder_velocity=0.5)
-    run_lammps(atoms, model, 3000, workdir=tmp_path / "lammps")
-    # LAMMPS's own fix ave/time file, every step from 0; the target keeps every 10th step
+    run_lammps(atoms, model, 3000, dump_every=dump_every, workdir=tmp_path / "lammps")
     lines = (tmp_path / "lammps" / "intruder_force.txt").read_text().splitlines()
     kept = [ln for ln in lines if ln.startswith("#") or int(ln.split()[0]) % 10 == 0]
     target = tmp_path / "target.txt"
     target.write_text("\n".join(kept) + "\n")
+    return atoms, data, target
+
+
+def test_fit_recovers_the_parameters_of_a_lammps_run(tmp_path):
+    atoms, data, target = lammps_target(tmp_path)
     start = dict(mu=0.3, kn=3.0e9, gamma_n=5.0e6)  # -40%, +50%, -37.5%
     # in one stage: this series is four separate collisions, and from this start the fit of
     # all of it at once converges (the notebook shows the staged fit a dense packing needs)
@@ -78,16 +85,7 @@ def test_fit_recovers_the_parameters_of_a_lammps_run(tmp_path):
 def test_fit_recovers_the_parameters_of_a_lammps_run_from_forces_and_positions(tmp_path):
     """As above, with LAMMPS's dump of every atom's position every 100 steps (xu yu, sorted
     by id, walls and the intruder included) as the second term of the misfit."""
-    atoms = squeezed_box()
-    data = tmp_path / "box.data"
-    write_data(data, atoms)
-    model = LammpsModel(kn=TRUE["kn"], kt=2.456e9, gamma_n=TRUE["gamma_n"], gamma_t=8.0e6,
-                        mu=TRUE["mu"], dt=DT, inertia="disk", intruder_velocity=0.5)
-    run_lammps(atoms, model, 3000, dump_every=100, workdir=tmp_path / "lammps")
-    lines = (tmp_path / "lammps" / "intruder_force.txt").read_text().splitlines()
-    kept = [ln for ln in lines if ln.startswith("#") or int(ln.split()[0]) % 10 == 0]
-    target = tmp_path / "target.txt"
-    target.write_text("\n".join(kept) + "\n")
+    atoms, data, target = lammps_target(tmp_path, dump_every=100)
     start = dict(mu=0.3, kn=3.0e9, gamma_n=5.0e6)  # -40%, +50%, -37.5%
     result = fit(config_for(data, **start), target,
                  ["contact.mu", "contact.kn", "contact.gamma_n"], tmp_path / "fit", stages=1,
