@@ -221,7 +221,7 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
 # The host path of `allocate` runs each of these as one program (from the persistent
 # compilation cache after the first run) instead of op by op: eagerly, each operation was
 # its own small compilation, about a hundred of them per allocation
-_box_coordinates_jit = jax.jit(lambda position, system: _box_coordinates(position, system))
+_box_coordinates_jit = jax.jit(_box_coordinates)
 
 
 @jax.jit

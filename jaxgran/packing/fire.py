@@ -52,6 +52,8 @@ from ..core import bodies as rigid
 from ..core.integrate import step
 from ..core.neighbors import ContactLists, max_displacement_sq, minimum_image
 from ..core.state import State, System, replace
+from ..engine.chunks import ChunkPolicy, Next
+from ..engine.simulation import prepare
 
 #: Bitzek et al.'s standard parameters
 N_MIN = 5  # steps with P > 0 before dt may grow and alpha shrink
@@ -238,9 +240,6 @@ def advance(state: State, system: System, lists: ContactLists, params, fire: Fir
     **Returns:** `(state, lists, fire, rebuilds)`. **Raises:** `OutranSkin` when a single
     step on fresh lists outruns the skin.
     """
-    from ..engine.chunks import ChunkPolicy, Next
-    from ..engine.simulation import prepare
-
     policy = ChunkPolicy(sub_steps, skin, max_skin=skin)
     lists, state, _ = prepare(state, system, skin, lists)
     done, rebuilds = 0, 1

@@ -123,6 +123,7 @@ def config_fingerprint(config: dict) -> str:
     checkpoint, so that `resume` can refuse a checkpoint of another config."""
     import hashlib
 
+    from ..packing.compression import Protocol
     from .config import dumps
 
     kept = {table: dict(keys) for table, keys in config.items() if table != "output"}
@@ -130,7 +131,7 @@ def config_fingerprint(config: dict) -> str:
         kept.get("packing", {}).pop(key, None)
     # `packing.relax` at its default is left out, so that the checkpoints of runs made before
     # the key existed keep their fingerprint
-    if kept.get("packing", {}).get("relax") == "viscous":
+    if kept.get("packing", {}).get("relax") == Protocol.relax:
         del kept["packing"]["relax"]
     return hashlib.sha256(dumps(kept).encode()).hexdigest()[:16]
 
