@@ -4,7 +4,10 @@ state to rounding after one step and after a few hundred on a crowded lattice of
 dumbbells with walls and an intruder (and in a box periodic in x and y), with background
 damping, with no dumbbells and with no free disks, under `vmap` (a batch against its members
 one by one), split over threads (the rows are computed alone: bit-identical whatever the
-split), and its gradient (the JAX halves' vjp) against the JAX step's."""
+split), and its gradient against the JAX step's; and the halves' native vjps
+(`integrate_vjp.cc`, `native.drift_vjp`, `native.kick_vjp`) against `jax.vjp` of the JAX
+halves on random rows (the constants', dt's and the damping rate's cotangents included), split
+over threads and under `vmap`."""
 
 import os
 
@@ -136,3 +139,107 @@ def test_disks_only_and_dumbbells_only(dumbbell_fraction):
     got = _advance(integrate._native_step, state, system, lists, FRICTIONAL, 20)
     want = _advance(integrate._jax_step, state, system, lists, FRICTIONAL, 20)
     _assert_states_close(got, want, 1e-11)
+
+
+def _random_halves(n, bodies, dt, seed=0):
+    """Random arguments of both halves (walls included; unit orientations, spins up to ~10
+    rad/s so that at dt = 0.05 the Richardson update is far from linear) and random
+    cotangents of their results: `[(jax_half, native_vjp, arguments, cotangent)]`."""
+    rng = np.random.default_rng(seed)
+    walls = 3
+    rows, mobile = n + 2 * bodies + walls, n + 2 * bodies
+
+    def normal(*shape, scale=1.0):
+        return jnp.asarray(scale * rng.normal(size=shape))
+
+    def positive(*shape):
+        return jnp.asarray(rng.uniform(0.5, 2.0, size=shape))
+
+    q = rng.normal(size=(bodies, 2))
+    q = jnp.asarray(q / np.linalg.norm(q, axis=1, keepdims=True))
+    constants = (positive(n), positive(n), positive(bodies), positive(bodies),
+                 normal(bodies, 2, 2))
+    drift_args = (normal(rows, 2), normal(rows, 2), normal(rows, scale=10.0), normal(rows, 2),
+                  normal(rows), normal(bodies, 2), q, normal(bodies, 2),
+                  normal(bodies, scale=10.0), normal(bodies, 2), normal(bodies), *constants, dt)
+    kick_args = (normal(mobile, 2), normal(mobile), normal(rows, 2), normal(rows, scale=10.0),
+                 q, normal(bodies, 2), normal(bodies, scale=10.0), *constants, dt, 3.0)
+    halves = []
+    for half, vjp, args in ((integrate.jax_drift, native.drift_vjp, drift_args),
+                            (integrate.jax_kick, native.kick_vjp, kick_args)):
+        cotangent = tuple(normal(*out.shape) for out in half(*args))
+        halves.append((half, vjp, args, cotangent))
+    return halves
+
+
+@pytest.mark.parametrize("dt", [2e-6, 0.05])
+@pytest.mark.parametrize("n, bodies", [(7, 5), (0, 4), (6, 0)])
+def test_half_vjps_match_the_jax_halves(n, bodies, dt):
+    for half, vjp, args, cotangent in _random_halves(n, bodies, dt):
+        got = jax.jit(vjp)(args, cotangent)
+        want = jax.vjp(half, *args)[1](cotangent)
+        assert len(got) == len(want) == len(args)
+        for k, (x, y) in enumerate(zip(got, want, strict=True)):
+            x, y = np.asarray(x), np.asarray(y)
+            assert x.shape == y.shape, (half.__name__, k)
+            scale = max(np.max(np.abs(y), initial=0.0), 1e-300)
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-13 * scale,
+                                       err_msg=f"{half.__name__}, argument {k}")
+
+
+def test_half_vjps_split_over_threads_are_bit_identical(monkeypatch):
+    halves = _random_halves(40, 30, 0.01, seed=1)
+    one = [jax.jit(vjp)(args, ct) for _, vjp, args, ct in halves]
+    monkeypatch.setattr(native, "PIECES", 3)
+    monkeypatch.setattr(native, "MIN_ROWS_PER_STEP_PIECE", 8)
+    jax.clear_caches()
+    three = [jax.jit(vjp)(args, ct) for _, vjp, args, ct in halves]
+    for x, y in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(three),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_half_vjps_under_vmap_match_members():
+    members = [_random_halves(5, 3, 0.01, seed=seed) for seed in (2, 3)]
+    for k in range(2):  # drift, kick
+        _, vjp, _, _ = members[0][k]
+        args = jax.tree_util.tree_map(lambda *x: jnp.stack(x),
+                                      *[(m[k][2], m[k][3]) for m in members])
+        batched = jax.jit(jax.vmap(vjp))(*args)
+        for j, member in enumerate(members):
+            alone = jax.jit(vjp)(member[k][2], member[k][3])
+            for x, y in zip(batched, alone, strict=True):
+                np.testing.assert_array_equal(np.asarray(x)[j], np.asarray(y))
+
+
+def test_gradient_runs_the_native_vjps(crowded):
+    system, state, lists = crowded
+
+    def speed(kn):  # two steps: the first step's drift is independent of kn
+        params = jg.ContactParams(mu=0.5, kn=kn)
+        return jnp.sum(_advance(integrate.step, state, system, lists, params, 2)
+                       .particles.velocity ** 2)
+
+    text = jax.jit(jax.grad(speed)).lower(jg.ContactParams().kn).as_text()
+    assert native.DRIFT_VJP_TARGET in text and native.KICK_VJP_TARGET in text
+
+
+def test_other_platforms_lower_the_jax_halves_vjp(crowded):
+    # lowered for CUDA (no GPU needed to lower), the step's gradient holds none of the halves'
+    # native calls; for the CPU it holds their vjp kernels
+    system, state, lists = crowded
+
+    def speed(kn):
+        params = jg.ContactParams(mu=0.5, kn=kn)
+        return jnp.sum(_advance(integrate.step, state, system, lists, params, 2)
+                       .particles.velocity ** 2)
+
+    targets = (native.TARGET, native.VJP_TARGET, native.HALF_LIST_TARGET, native.DRIFT_TARGET,
+               native.KICK_TARGET, native.DRIFT_VJP_TARGET, native.KICK_VJP_TARGET)
+    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
+    for platform, expected in (("cpu", True), ("cuda", False)):
+        exported = jax.export.export(jax.jit(jax.grad(speed)), platforms=(platform,),
+                                     disabled_checks=allow)(jg.ContactParams().kn)
+        text = exported.mlir_module()
+        for target in (native.DRIFT_VJP_TARGET, native.KICK_VJP_TARGET):
+            assert (target in text) == expected, (platform, target)

@@ -187,9 +187,10 @@ def _spins(disk_spin, body_spin, walls: int):
                             jnp.zeros((walls,), disk_spin.dtype)])
 
 
-def _native_or_jax(native_half, jax_half):
-    """`native_half` on the CPU, `jax_half` on other platforms, differentiated by the vjp of
-    `jax_half` at the same arguments (the kernels mirror it to rounding)."""
+def _native_or_jax(native_half, native_vjp, jax_half):
+    """`native_half` on the CPU, `jax_half` on other platforms, differentiated by `native_vjp`
+    on the CPU and by the vjp of `jax_half` elsewhere (the kernels mirror `jax_half` and its
+    vjp to rounding; `NATIVE_STEP_BACKWARD = False` takes `jax_half`'s vjp everywhere)."""
 
     @jax.custom_vjp
     def half(*args):
@@ -198,15 +199,26 @@ def _native_or_jax(native_half, jax_half):
     def forward(*args):
         return half(*args), args
 
-    def backward(args, cotangent):
+    def jax_backward(args, cotangent):
         return jax.vjp(jax_half, *args)[1](cotangent)
+
+    def backward(args, cotangent):
+        if not NATIVE_STEP_BACKWARD:
+            return jax_backward(args, cotangent)
+        return jax.lax.platform_dependent(args, cotangent, cpu=native_vjp,
+                                          default=jax_backward)
 
     half.defvjp(forward, backward)
     return half
 
 
-_native_drift = _native_or_jax(native.drift, jax_drift)
-_native_kick = _native_or_jax(native.kick, jax_kick)
+_native_drift = _native_or_jax(native.drift, native.drift_vjp, jax_drift)
+_native_kick = _native_or_jax(native.kick, native.kick_vjp, jax_kick)
+
+#: whether the native halves are differentiated by their native vjp kernels
+#: (`integrate_vjp.cc`, True) or by the JAX halves' vjp (False: for comparisons; read when a
+#: gradient is traced)
+NATIVE_STEP_BACKWARD = True
 
 #: whether `step` runs its two halves in the native kernels on the CPU in float64 (True) or
 #: in JAX (False: for comparisons; read when a function is traced)
@@ -219,8 +231,9 @@ def step(state: State, system: System, lists: ContactLists, params: ContactParam
     On the CPU in float64 the two halves around the force evaluation run in the native kernels
     (`native.drift`, `native.kick`: one pass over the rows each, split over threads) where they
     are available; elsewhere, and with `NATIVE_STEP = False`, in JAX (`jax_drift`,
-    `jax_kick`). The two agree to rounding (`tests/test_native_step.py`); the gradient is the
-    JAX halves' vjp either way."""
+    `jax_kick`). The two agree to rounding (`tests/test_native_step.py`), and so do their
+    gradients: the native halves' is the native vjp kernels' (`native.drift_vjp`,
+    `native.kick_vjp`), the JAX halves' their vjp."""
     if NATIVE_STEP and state.particles.position.dtype == jnp.float64 and native.available():
         return _step(state, system, lists, params, dt, _native_drift, _native_kick)
     return _jax_step(state, system, lists, params, dt)
@@ -325,5 +338,5 @@ def run_chunk(state: State, system: System, lists: ContactLists, params: Contact
     return state, samples, moved_sq
 
 
-__all__ = ["NATIVE_STEP", "contact_forces", "evaluate_forces", "jax_drift", "jax_kick", "measure",
-           "run_chunk", "step"]
+__all__ = ["NATIVE_STEP", "NATIVE_STEP_BACKWARD", "contact_forces", "evaluate_forces",
+           "jax_drift", "jax_kick", "measure", "run_chunk", "step"]

@@ -5,6 +5,7 @@ drag and contact number).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from .contact import ContactParams, PairResult, hertz_history
@@ -15,6 +16,26 @@ from .state import Intruder, System
 def position_at(intruder: Intruder, step, dt):
     """`x(t) = origin + V t` with `t = step dt`, the arithmetic of LAMMPS's `fix move linear`."""
     return intruder.origin + intruder.velocity * (step * dt)
+
+
+def _recomputed_law(update_spring: bool):
+    """`hertz_history` differentiated by recomputing it: its backward pass is `jax.vjp` of the
+    law at the saved inputs. The forward is the law itself; what changes is what a gradient
+    stores. Differentiated directly, the law's ~75 intermediates on the intruder's slots were
+    each a residual, stored and read back at every step of a window (one small XLA operation
+    apiece: the largest share of the JAX part of a gradient's cost, benchmarks/RESULTS.md,
+    "Gradient cost"); recomputed, its dozen inputs are."""
+
+    def law(*args):
+        return hertz_history(*args, update_spring=update_spring)
+
+    recomputed = jax.custom_vjp(law)
+    recomputed.defvjp(lambda *args: (law(*args), args),
+                      lambda args, cotangent: jax.vjp(law, *args)[1](cotangent))
+    return recomputed
+
+
+_LAW = {True: _recomputed_law(True), False: _recomputed_law(False)}
 
 
 def intruder_pairs(position, velocity, spin, spring, intruder: Intruder, lists: ContactLists,
@@ -32,12 +53,12 @@ def intruder_pairs(position, velocity, spin, spring, intruder: Intruder, lists: 
         pos[:, 0] - intruder.position[0], pos[:, 1] - intruder.position[1], system
     )
     radius = jnp.take(system.radius, idx, mode="clip")
-    return hertz_history(
+    return _LAW[bool(update_spring)](
         del_x, del_y,
         vel[:, 0] - intruder.velocity[0], vel[:, 1] - intruder.velocity[1],
         w, 0.0, radius, system.intruder_radius, lists.intruder_m_eff,
         spring[:, 0], spring[:, 1],
-        lists.intruder_candidate, params, dt, update_spring,
+        lists.intruder_candidate, params, dt,
     )
 
 

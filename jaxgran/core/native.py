@@ -74,11 +74,14 @@ VJP_TARGET = "jaxgran_grain_forces_vjp"
 HALF_LIST_TARGET = "jaxgran_half_list"
 DRIFT_TARGET = "jaxgran_drift"
 KICK_TARGET = "jaxgran_kick"
+DRIFT_VJP_TARGET = "jaxgran_drift_vjp"
+KICK_VJP_TARGET = "jaxgran_kick_vjp"
 SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
-#: every source of the library: the pair kernels and the integration step (`integrate.cc`)
-SOURCES = (SOURCE, SOURCE.with_name("integrate.cc"))
+#: every source of the library: the pair kernels, the integration step (`integrate.cc`) and
+#: its vjp (`integrate_vjp.cc`)
+SOURCES = (SOURCE, SOURCE.with_name("integrate.cc"), SOURCE.with_name("integrate_vjp.cc"))
 #: the headers they include (part of the build's cache key)
-HEADERS = (SOURCE.with_name("pieces.h"),)
+HEADERS = (SOURCE.with_name("pieces.h"), SOURCE.with_name("step_rows.h"))
 #: how the calls batch under jax.vmap: the kernels take leading batch dimensions and loop over
 #: the members themselves
 VMAP_METHOD = "broadcast_all"
@@ -205,6 +208,10 @@ def _load() -> str | None:
                                     platform="cpu")
         jax.ffi.register_ffi_target(KICK_TARGET, jax.ffi.pycapsule(library.JaxgranKick),
                                     platform="cpu")
+        jax.ffi.register_ffi_target(DRIFT_VJP_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranDriftVjp), platform="cpu")
+        jax.ffi.register_ffi_target(KICK_VJP_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranKickVjp), platform="cpu")
     except (NativeBuildError, OSError, AttributeError) as error:
         if mode() == "require":
             raise NativeBuildError(f"{ENVIRONMENT_VARIABLE}=require: {error}") from error
@@ -350,3 +357,51 @@ def kick(force, torque, velocity, spin, orientation, body_velocity, body_spin, m
     scalars = jnp.stack([jnp.asarray(dt, f64), jnp.asarray(viscous, f64)])
     return call(force, torque, velocity, spin, orientation, body_velocity, body_spin, mass,
                 inertia, body_mass, body_inertia, lobe_offset, scalars, **_step_attributes())
+
+
+def _like(*arrays):
+    return tuple(jax.ShapeDtypeStruct(a.shape, jnp.float64) for a in arrays)
+
+
+def drift_vjp(primals, cotangent):
+    """The vjp of `drift` by the native kernel (`integrate_vjp.cc`): the cotangents of all of
+    `drift`'s arguments (a tuple in their order) from `cotangent`, the cotangents of its
+    results; the same as `jax.vjp(integrate.jax_drift, *primals)[1](cotangent)` to rounding
+    (float64 only; call only where `available()`)."""
+    (position, velocity, spin, force, torque, body_position, orientation, body_velocity,
+     body_spin, body_force, body_torque, mass, inertia, body_mass, body_inertia, lobe_offset,
+     dt) = primals
+    f64 = jnp.float64
+    dt = jnp.asarray(dt, f64)
+    rows = jax.ShapeDtypeStruct(mass.shape[:-1] + (mass.shape[-1] + body_mass.shape[-1],), f64)
+    out_types = (*_like(position, velocity, spin, force, torque, body_position, orientation,
+                        body_velocity, body_spin, body_force, body_torque, mass, inertia,
+                        body_mass, body_inertia, lobe_offset), rows)
+    call = jax.ffi.ffi_call(DRIFT_VJP_TARGET, out_types, vmap_method=VMAP_METHOD)
+    *cotangents, per_row = call(
+        velocity, spin, force, torque, orientation, body_velocity, body_spin, body_force,
+        body_torque, mass, inertia, body_mass, body_inertia, lobe_offset, dt,
+        *(jnp.asarray(c, f64) for c in cotangent), **_step_attributes())
+    return (*cotangents, jnp.sum(per_row, axis=-1).astype(dt.dtype))
+
+
+def kick_vjp(primals, cotangent):
+    """The vjp of `kick` by the native kernel (`integrate_vjp.cc`): the cotangents of all of
+    `kick`'s arguments (a tuple in their order) from `cotangent`, the cotangents of its
+    results; the same as `jax.vjp(integrate.jax_kick, *primals)[1](cotangent)` to rounding
+    (float64 only; call only where `available()`)."""
+    (force, torque, velocity, spin, orientation, body_velocity, body_spin, mass, inertia,
+     body_mass, body_inertia, lobe_offset, dt, viscous) = primals
+    f64 = jnp.float64
+    scalars = jnp.stack([jnp.asarray(dt, f64), jnp.asarray(viscous, f64)], axis=-1)
+    rows = jax.ShapeDtypeStruct(
+        mass.shape[:-1] + (mass.shape[-1] + body_mass.shape[-1], 2), f64)
+    out_types = (*_like(force, torque, velocity, spin, orientation, body_velocity, body_spin,
+                        mass, inertia, body_mass, body_inertia, lobe_offset), rows)
+    call = jax.ffi.ffi_call(KICK_VJP_TARGET, out_types, vmap_method=VMAP_METHOD)
+    *cotangents, per_row = call(
+        force, torque, velocity, spin, orientation, body_velocity, body_spin, mass, inertia,
+        body_mass, body_inertia, lobe_offset, scalars,
+        *(jnp.asarray(c, f64) for c in cotangent), **_step_attributes())
+    c_scalars = jnp.sum(per_row, axis=-2)
+    return (*cotangents, c_scalars[..., 0], c_scalars[..., 1])

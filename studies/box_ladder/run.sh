@@ -23,3 +23,4 @@ python -m jaxgran.cli sweep "$c/h0.3.toml" "$c/h0.6.toml" --out "$out/ladder" "$
 python -m jaxgran.cli sweep "$c/h0.3.toml" "$c/h0.6.toml" "$c/h0.6_seeds.toml" --out "$out/ladder" "$@"
 python -m jaxgran.cli sweep "$c/h0.3_mu0.toml" "$c/h0.3_dumbbells.toml" --out "$out/variants" "$@"
 python -m jaxgran.cli sweep "$c/h0.6_dumbbells.toml" --out "$out/variants_h0.6" "$@"
+python -m jaxgran.cli sweep "$c/h0.6_mu0.toml" --out "$out/variants_h0.6_mu0" "$@"

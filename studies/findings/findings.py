@@ -135,6 +135,9 @@ def _number(value) -> float:
 
 #: a study point's defaults: study A's condition at the size of this study
 BASE = dict(phi=0.77, dumbbell_fraction=0.5, mu=0.5, diameter=0.05, velocity=0.25)
+#: Fig. 7's velocity curves beside BASE's (half dumbbells, mu = 0.5): `(dumbbell_fraction,
+#: mu)` of the `b_v*.toml` sweeps
+FIG7_CURVES = ((0.0, 0.5), (1.0, 0.5), (0.0, 0.0), (0.5, 0.0), (1.0, 0.0))
 
 
 def select(points: list[dict], **where) -> list[dict]:
@@ -232,12 +235,7 @@ def findings(points: list[dict]) -> list[dict]:
     diameters, velocities = [0.01, 0.025, 0.05, 0.1], [0.005, 0.01, 0.025, 0.05, 0.1, 0.25]
     out = []
 
-    slope, slope_err, n, vs = exponent(points)
-    ok = None if n < 2 else abs(slope - 2) <= 2 * slope_err
-    out.append(dict(number=1, paper="F_D ~ V^2 for V > 0.01 m/s",
-                    measured=(f"exponent {_pm(slope, slope_err)} over V = "
-                              f"{', '.join(f'{v:g}' for v in vs)} m/s ({n} seeds)"),
-                    verdict=_verdict(ok)))
+    out.append(_finding_1(points))
 
     friction = trend(points, "drag", "dumbbell_fraction", fractions)
     out.append(dict(number=2, paper="with friction, drag rises with dumbbell fraction",
@@ -331,6 +329,29 @@ def findings(points: list[dict]) -> list[dict]:
     return out
 
 
+def _finding_1(points: list[dict]) -> dict:
+    """The V exponent of BASE's curve and of each of Fig. 7's curves that has at least two
+    seeds over three velocities or more; reproduced when every measured exponent is within two
+    standard errors of 2."""
+    slope, slope_err, n, vs = exponent(points)
+    measured = (f"exponent {_pm(slope, slope_err)} over V = "
+                f"{', '.join(f'{v:g}' for v in vs)} m/s ({n} seeds)")
+    consistent = [abs(slope - 2) <= 2 * slope_err] if n >= 2 else []
+    curves = []
+    for fraction, mu in FIG7_CURVES:
+        s_c, e_c, n_c, vs_c = exponent(points, dumbbell_fraction=fraction, mu=mu)
+        if n_c:
+            curves.append(f"fraction {fraction:g}, mu {mu:g}: {_pm(s_c, e_c)} over "
+                          f"{len(vs_c)} velocities ({n_c} seeds)")
+        if n_c >= 2:
+            consistent.append(abs(s_c - 2) <= 2 * e_c)
+    if curves:
+        measured += "; Fig. 7's curves: " + "; ".join(curves)
+    ok = None if n < 2 else all(consistent)
+    return dict(number=1, paper="F_D ~ V^2 for V > 0.01 m/s", measured=measured,
+                verdict=_verdict(ok))
+
+
 def _spread(rows) -> float:
     means = [m for _, m, _, _ in rows]
     return max(means) / min(means) if len(means) > 1 else math.nan
@@ -414,7 +435,14 @@ def draw_trends(points: list[dict], path: Path) -> Path:
     for col, (axis, values, label) in enumerate(axes_spec):
         for row, (quantity, ylabel) in enumerate(quantities):
             ax = axes[row, col]
-            _errorbar(ax, points, axis, values, quantity, label="mu = 0.5")
+            _errorbar(ax, points, axis, values, quantity,
+                      label="fraction 0.5, mu = 0.5" if axis == "velocity" else "mu = 0.5")
+            if axis == "velocity":  # Fig. 7: the other fractions, with and without friction
+                drawn = [_errorbar(ax, points, axis, values, quantity, dumbbell_fraction=f, mu=m,
+                                   label=f"fraction {f:g}, mu = {m:g}")
+                         for f, m in FIG7_CURVES]
+                if any(drawn):
+                    ax.legend(fontsize=6)
             if axis == "dumbbell_fraction":
                 _errorbar(ax, points, axis, values, quantity, mu=0.0, label="mu = 0")
                 ax.legend(fontsize=7)

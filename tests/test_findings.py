@@ -1,0 +1,59 @@
+"""The findings study's statistics (`studies/findings/findings.py`) on made-up points whose
+answers are known: the V exponent of each of Fig. 7's curves, per seed then over seeds."""
+
+import importlib.util
+import math
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parent.parent
+
+
+@pytest.fixture(scope="module")
+def findings():
+    path = ROOT / "studies" / "findings" / "findings.py"
+    spec = importlib.util.spec_from_file_location("findings_study", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _points(findings, exponents: dict, seeds=(0, 1, 2)):
+    """Steady members at BASE but for V and (fraction, mu): drag = c_seed V^exponent."""
+    points = []
+    for (fraction, mu), exponent in exponents.items():
+        for seed in seeds:
+            for velocity in (0.01, 0.025, 0.05, 0.1, 0.25):
+                drag = (1.0 + 0.1 * seed) * velocity ** exponent
+                points.append(dict(findings.BASE, dumbbell_fraction=fraction, mu=mu,
+                                   velocity=velocity, seed=seed, drag=drag, outcome="steady"))
+    return points
+
+
+def test_each_curve_gets_its_own_exponent(findings):
+    exponents = {(0.5, 0.5): 2.0, (0.0, 0.5): 1.5, (1.0, 0.0): 2.5}
+    points = _points(findings, exponents)
+    for (fraction, mu), want in exponents.items():
+        slope, error, n, velocities = findings.exponent(points, dumbbell_fraction=fraction,
+                                                        mu=mu)
+        assert n == 3 and math.isclose(slope, want, rel_tol=1e-12)
+        assert error < 1e-12 and velocities == [0.01, 0.025, 0.05, 0.1, 0.25]
+
+
+def _scatter(points):
+    """Scatter between seeds that leaves the mean exponent where it was: seed 0's drags
+    tilted one way, seed 1's the other way by as much, seed 2's not at all."""
+    sign = {0: 1.0, 1: -1.0, 2: 0.0}
+    for p in points:
+        p["drag"] *= math.exp(0.05 * sign[p["seed"]] * math.log(p["velocity"] / 0.05))
+    return points
+
+
+def test_finding_1_lists_fig7_curves_and_judges_them_all(findings):
+    row = findings._finding_1(_scatter(_points(findings, {(0.5, 0.5): 2.0, (0.0, 0.5): 2.0})))
+    assert "fraction 0, mu 0.5: 2" in row["measured"] and row["verdict"] == "reproduced"
+    # one curve far from V^2 (its exponent 1 +- 0.03) fails the finding
+    off = _scatter(_points(findings, {(0.5, 0.5): 2.0, (1.0, 0.0): 1.0}))
+    assert findings._finding_1(off)["verdict"] == "not reproduced"
+    assert findings._finding_1([])["verdict"] == "open"
