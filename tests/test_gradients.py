@@ -137,3 +137,23 @@ def test_gradient_with_respect_to_the_initial_state(window):
     difference = (values[0] - values[1]) / (2 * h)
     assert float(grads.particles.position[k, 0]) == pytest.approx(difference, rel=1e-5)
     assert abs(difference) > 1.0  # pushing that disk changes the drag
+
+
+def test_the_recomputed_intruder_law_gives_the_direct_laws_gradient(window, monkeypatch):
+    # the intruder's contact law is differentiated by recomputing it from its inputs
+    # (`intruder._recomputed_law`); differentiated directly, it must give the same gradient
+    import functools
+
+    from jaxgran.core import contact, intruder
+
+    direct = {u: functools.partial(contact.hertz_history, update_spring=u)
+              for u in (True, False)}
+    monkeypatch.setattr(intruder, "_LAW", direct)
+    jax.clear_caches()  # the law is chosen when the window is traced
+    value, grads, _ = G.drag_gradient(window["state"], window["system"], window["lists"],
+                                      jg.ContactParams(mu=0.5), DT, wrt=G.PARAMETERS,
+                                      skin=window["skin"], setup=True, **WINDOW)
+    assert float(value) == float(window["value"])
+    for name in G.PARAMETERS:
+        np.testing.assert_allclose(float(grads[name]), float(window["grads"][name]),
+                                   rtol=1e-10, err_msg=name)

@@ -19,6 +19,7 @@ import pytest
 import jaxgran as jg
 from helpers import crowded_lattice
 from jaxgran import integrate, native
+from jaxgran.core.state import replace
 
 FRICTIONAL = jg.ContactParams(mu=0.5)
 DT = 2e-6
@@ -243,3 +244,33 @@ def test_other_platforms_lower_the_jax_halves_vjp(crowded):
         text = exported.mlir_module()
         for target in (native.DRIFT_VJP_TARGET, native.KICK_VJP_TARGET):
             assert (target in text) == expected, (platform, target)
+
+
+@pytest.mark.parametrize("wrt", ["density", "viscous", "dt"])
+def test_gradient_through_the_custom_vjp_matches_the_jax_step(crowded, wrt):
+    # the halves' constants (every mass and inertia scaled, as `rho_A` does), the damping
+    # rate and dt reach the native vjps through `_native_or_jax`: the gradient against the JAX
+    # step's
+    system, state, lists = crowded
+
+    def speed(x, step_function):
+        s, p, dt = system, jg.ContactParams(mu=0.5, viscous=200.0), DT
+        if wrt == "density":
+            s = replace(system, mass=system.mass * x, disk_inertia=system.disk_inertia * x,
+                           body_mass=system.body_mass * x,
+                           body_inertia=system.body_inertia * x)
+        elif wrt == "viscous":
+            p = jg.ContactParams(mu=0.5, viscous=200.0 * x)
+        else:
+            dt = DT * x
+
+        def body(c, _):
+            return step_function(c, s, lists, p, dt), None
+
+        final = jax.lax.scan(body, state, None, length=5)[0]
+        return jnp.sum(final.particles.velocity ** 2) + jnp.sum(final.bodies.spin ** 2)
+
+    got = jax.jit(jax.grad(lambda x: speed(x, integrate._native_step)))(1.0)
+    want = jax.jit(jax.grad(lambda x: speed(x, integrate._jax_step)))(1.0)
+    assert float(want) != 0.0
+    np.testing.assert_allclose(got, want, rtol=1e-9)

@@ -359,6 +359,12 @@ def kick(force, torque, velocity, spin, orientation, body_velocity, body_spin, m
                 inertia, body_mass, body_inertia, lobe_offset, scalars, **_step_attributes())
 
 
+def _in_dtypes(primals, cotangents):
+    """Each cotangent in its primal's dtype (the kernels compute in float64; a float32 dt or
+    constant beside a float64 state gets a float32 cotangent, as `jax.vjp` gives it)."""
+    return tuple(c.astype(jnp.result_type(p)) for p, c in zip(primals, cotangents, strict=True))
+
+
 def _like(*arrays):
     return tuple(jax.ShapeDtypeStruct(a.shape, jnp.float64) for a in arrays)
 
@@ -382,7 +388,7 @@ def drift_vjp(primals, cotangent):
         velocity, spin, force, torque, orientation, body_velocity, body_spin, body_force,
         body_torque, mass, inertia, body_mass, body_inertia, lobe_offset, dt,
         *(jnp.asarray(c, f64) for c in cotangent), **_step_attributes())
-    return (*cotangents, jnp.sum(per_row, axis=-1).astype(dt.dtype))
+    return _in_dtypes(primals, (*cotangents, jnp.sum(per_row, axis=-1)))
 
 
 def kick_vjp(primals, cotangent):
@@ -404,4 +410,4 @@ def kick_vjp(primals, cotangent):
         body_mass, body_inertia, lobe_offset, scalars,
         *(jnp.asarray(c, f64) for c in cotangent), **_step_attributes())
     c_scalars = jnp.sum(per_row, axis=-2)
-    return (*cotangents, c_scalars[..., 0], c_scalars[..., 1])
+    return _in_dtypes(primals, (*cotangents, c_scalars[..., 0], c_scalars[..., 1]))
