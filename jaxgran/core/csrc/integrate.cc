@@ -44,6 +44,7 @@ using jaxgran::rows_of;
 using jaxgran::Rows;
 using jaxgran::run_pieces;
 using jaxgran::Sizes;
+using jaxgran::sizes_of;
 
 // One member's first half: disks [d0, d1) and bodies [b0, b1).
 void drift_rows(const double* __restrict x, const double* __restrict v, const double* __restrict w, const double* __restrict f,
@@ -169,11 +170,8 @@ ffi::Error DriftImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> x,  // [N, 2]
                      ffi::ResultBuffer<ffi::F64> w_out, ffi::ResultBuffer<ffi::F64> bx_out,
                      ffi::ResultBuffer<ffi::F64> bq_out, ffi::ResultBuffer<ffi::F64> bv_out,
                      ffi::ResultBuffer<ffi::F64> bw_out, int64_t pieces, int64_t min_rows) {
-  Sizes s;
-  s.rows = w.dimensions().back();
-  s.n = mass.dimensions().back();
-  s.bodies = bw.dimensions().back();
-  s.n_mobile = s.n + 2 * s.bodies;
+  const Sizes s = sizes_of(w.dimensions().back(), mass.dimensions().back(),
+                           bw.dimensions().back());
   if (s.rows < 1) return ffi::Error::InvalidArgument("jaxgran native drift: no particles");
   const int64_t batch = w.element_count() / s.rows;
   const int64_t count = piece_count(s.n_mobile, pool.num_threads(), pieces, min_rows);
@@ -231,11 +229,8 @@ ffi::Error KickImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> f,  // [n_mobile
                     ffi::ResultBuffer<ffi::F64> bv_out,             // [B, 2]
                     ffi::ResultBuffer<ffi::F64> bw_out,             // [B]
                     int64_t pieces, int64_t min_rows) {
-  Sizes s;
-  s.rows = w.dimensions().back();
-  s.n = mass.dimensions().back();
-  s.bodies = bw.dimensions().back();
-  s.n_mobile = s.n + 2 * s.bodies;
+  const Sizes s = sizes_of(w.dimensions().back(), mass.dimensions().back(),
+                           bw.dimensions().back());
   if (s.rows < 1) return ffi::Error::InvalidArgument("jaxgran native kick: no particles");
   const int64_t batch = w.element_count() / s.rows;
   const int64_t count = piece_count(s.n_mobile, pool.num_threads(), pieces, min_rows);

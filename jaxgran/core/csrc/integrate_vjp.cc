@@ -33,6 +33,7 @@ using jaxgran::rows_of;
 using jaxgran::Rows;
 using jaxgran::run_pieces;
 using jaxgran::Sizes;
+using jaxgran::sizes_of;
 
 // y = u / |u| at u = (a, b): c_u from g_y, as the reverse of `normalize`.
 inline void normalize_vjp(double a, double b, double& g0, double& g3) {
@@ -351,11 +352,8 @@ ffi::Error DriftVjpImpl(ffi::ThreadPool pool, F64 v, F64 w, F64 f, F64 t, F64 bq
                         R64 cbx, R64 cbq, R64 cbv, R64 cbw, R64 cbf, R64 cbt, R64 cmass,
                         R64 cinertia, R64 cbody_mass, R64 cbody_inertia, R64 coffset, R64 cdt,
                         int64_t pieces, int64_t min_rows) {
-  Sizes s;
-  s.rows = w.dimensions().back();
-  s.n = mass.dimensions().back();
-  s.bodies = bw.dimensions().back();
-  s.n_mobile = s.n + 2 * s.bodies;
+  const Sizes s = sizes_of(w.dimensions().back(), mass.dimensions().back(),
+                           bw.dimensions().back());
   if (s.rows < 1) return ffi::Error::InvalidArgument("jaxgran native drift vjp: no particles");
   const int64_t batch = w.element_count() / s.rows;
   const int64_t count = piece_count(s.n_mobile, pool.num_threads(), pieces, min_rows);
@@ -401,11 +399,8 @@ ffi::Error KickVjpImpl(ffi::ThreadPool pool, F64 f, F64 t, F64 v, F64 w, F64 bq,
                        F64 gbw, R64 cf, R64 ct, R64 cv, R64 cw, R64 cbq, R64 cbv, R64 cbw,
                        R64 cmass, R64 cinertia, R64 cbody_mass, R64 cbody_inertia, R64 coffset,
                        R64 cscalars, int64_t pieces, int64_t min_rows) {
-  Sizes s;
-  s.rows = w.dimensions().back();
-  s.n = mass.dimensions().back();
-  s.bodies = bw.dimensions().back();
-  s.n_mobile = s.n + 2 * s.bodies;
+  const Sizes s = sizes_of(w.dimensions().back(), mass.dimensions().back(),
+                           bw.dimensions().back());
   if (s.rows < 1) return ffi::Error::InvalidArgument("jaxgran native kick vjp: no particles");
   const int64_t batch = w.element_count() / s.rows;
   const int64_t count = piece_count(s.n_mobile, pool.num_threads(), pieces, min_rows);

@@ -54,6 +54,12 @@ struct Sizes {
   int64_t n, bodies, n_mobile, rows;
 };
 
+// The sizes of one member: `rows` particle rows, `n` free disks, `bodies` dumbbells (whose
+// lobes follow the disks), the walls after them.
+inline Sizes sizes_of(int64_t rows, int64_t n, int64_t bodies) {
+  return Sizes{n, bodies, n + 2 * bodies, rows};
+}
+
 // Rows of piece p of `pieces`: the disks and the bodies cut in the same proportions.
 struct Rows {
   int64_t d0, d1, b0, b1;
