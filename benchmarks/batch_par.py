@@ -5,7 +5,8 @@
 
 `simulate` of one member for `--steps` steps is timed against `simulate_batch` of B members
 (B = 1: the same member; B = 2: the second one with mu 0.4 instead of the config's, so that
-their trajectories differ) for the same steps. Compilation is excluded (one untimed call of
+their trajectories differ; B up to 11: more members, each with its own mu) for the same
+steps. Compilation is excluded (one untimed call of
 every program first); the programs alternate over `--rounds` rounds and each keeps its
 fastest round, since on a shared machine the noise only ever adds time. Prints particle-steps
 per second (all rows of the state: grains, lobes, intruder, walls) and the ratio
@@ -82,9 +83,13 @@ def main():
         dt = config["run"]["dt"]
     steps, every = a.steps, a.sample_every
     rows = int(state.particles.position.shape[0])
-    other = dataclasses.replace(params, mu=0.4 if params.mu != 0.4 else 0.3)
-    members = [params, other]
     sizes = [int(b) for b in a.batches.split(",")]
+    # the members after the first differ in mu only, so that their trajectories differ
+    others = [m for m in (0.4, 0.3, 0.45, 0.35, 0.25, 0.42, 0.38, 0.33, 0.28, 0.48)
+              if m != params.mu]
+    if max(sizes) > len(others) + 1:
+        raise SystemExit(f"--batches: at most {len(others) + 1} members")
+    members = [params] + [dataclasses.replace(params, mu=m) for m in others[:max(sizes) - 1]]
 
     def single():
         out = simulate(state, system, params, dt, steps, sample_every=every)
