@@ -328,19 +328,28 @@ def _step_attributes() -> dict:
     return dict(pieces=np.int64(PIECES or 0), min_rows=np.int64(MIN_ROWS_PER_STEP_PIECE))
 
 
+def _like(*arrays):
+    """float64 results of the arrays' shapes."""
+    return tuple(jax.ShapeDtypeStruct(a.shape, jnp.float64) for a in arrays)
+
+
+def _kick_scalars(dt, viscous):
+    """The kick's `[2]` scalars: dt and the damping rate."""
+    return jnp.stack([jnp.asarray(dt, jnp.float64), jnp.asarray(viscous, jnp.float64)])
+
+
 def drift(position, velocity, spin, force, torque, body_position, orientation, body_velocity,
           body_spin, body_force, body_torque, mass, inertia, body_mass, body_inertia,
           lobe_offset, dt):
     """The first half of a velocity-Verlet step by the native kernel (`integrate.cc`): the
     same as `integrate.jax_drift` (its arguments and results; float64 only; call only where
     `available()`)."""
-    f64 = jnp.float64
-    out_types = tuple(jax.ShapeDtypeStruct(a.shape, f64) for a in (
-        position, velocity, spin, body_position, orientation, body_velocity, body_spin))
+    out_types = _like(position, velocity, spin, body_position, orientation, body_velocity,
+                      body_spin)
     call = jax.ffi.ffi_call(DRIFT_TARGET, out_types, vmap_method=VMAP_METHOD)
     return call(position, velocity, spin, force, torque, body_position, orientation,
                 body_velocity, body_spin, body_force, body_torque, mass, inertia, body_mass,
-                body_inertia, lobe_offset, jnp.asarray(dt, f64), **_step_attributes())
+                body_inertia, lobe_offset, jnp.asarray(dt, jnp.float64), **_step_attributes())
 
 
 def kick(force, torque, velocity, spin, orientation, body_velocity, body_spin, mass, inertia,
@@ -348,25 +357,19 @@ def kick(force, torque, velocity, spin, orientation, body_velocity, body_spin, m
     """The second half of a velocity-Verlet step by the native kernel (`integrate.cc`): the
     same as `integrate.jax_kick` (its arguments and results; float64 only; call only where
     `available()`)."""
-    f64 = jnp.float64
     # the stored forces have the shapes of the velocities: (force, torque, body_force,
     # body_torque, velocity, spin, body_velocity, body_spin)
-    out_types = tuple(jax.ShapeDtypeStruct(a.shape, f64)
-                      for a in (velocity, spin, body_velocity, body_spin) * 2)
+    out_types = _like(*(velocity, spin, body_velocity, body_spin) * 2)
     call = jax.ffi.ffi_call(KICK_TARGET, out_types, vmap_method=VMAP_METHOD)
-    scalars = jnp.stack([jnp.asarray(dt, f64), jnp.asarray(viscous, f64)])
     return call(force, torque, velocity, spin, orientation, body_velocity, body_spin, mass,
-                inertia, body_mass, body_inertia, lobe_offset, scalars, **_step_attributes())
+                inertia, body_mass, body_inertia, lobe_offset, _kick_scalars(dt, viscous),
+                **_step_attributes())
 
 
 def _in_dtypes(primals, cotangents):
     """Each cotangent in its primal's dtype (the kernels compute in float64; a float32 dt or
     constant beside a float64 state gets a float32 cotangent, as `jax.vjp` gives it)."""
     return tuple(c.astype(jnp.result_type(p)) for p, c in zip(primals, cotangents, strict=True))
-
-
-def _like(*arrays):
-    return tuple(jax.ShapeDtypeStruct(a.shape, jnp.float64) for a in arrays)
 
 
 def drift_vjp(primals, cotangent):
@@ -399,7 +402,7 @@ def kick_vjp(primals, cotangent):
     (force, torque, velocity, spin, orientation, body_velocity, body_spin, mass, inertia,
      body_mass, body_inertia, lobe_offset, dt, viscous) = primals
     f64 = jnp.float64
-    scalars = jnp.stack([jnp.asarray(dt, f64), jnp.asarray(viscous, f64)], axis=-1)
+    scalars = _kick_scalars(dt, viscous)
     rows = jax.ShapeDtypeStruct(
         mass.shape[:-1] + (mass.shape[-1] + body_mass.shape[-1], 2), f64)
     out_types = (*_like(force, torque, velocity, spin, orientation, body_velocity, body_spin,
