@@ -3,7 +3,7 @@
 # grains), as a resumable sweep. Run it again after an interruption to continue: the packing
 # resumes from its compression checkpoints, the run from its own.
 #   bash run_paper.sh              seed 0 (configs/h3.0.toml)       into OUT/paper
-#   SEED=1 bash run_paper.sh       seed 1 (configs/h3.0_seed1.toml) into OUT/paper_s1
+#   SEED=1 bash run_paper.sh       seed 1 (configs/h3.0_seed1.toml) into OUT/paper_s1 (2 likewise)
 # Threads: JAXGRAN_CPU_THREADS (default: every core; one run: the parallel native step).
 set -uo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
