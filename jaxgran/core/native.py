@@ -88,9 +88,8 @@ VMAP_METHOD = "broadcast_all"
 # -mprefer-vector-width=512: the law loop ran 1.2x faster in 512-bit vectors than in GCC's
 # default 256 on this project's AVX-512 CPU (a no-op where there is none); -fopenmp-simd: the
 # `omp simd reduction` pragma of the vjp loop (vectorized sums of the parameters' cotangents;
-# no OpenMP runtime); -pthread: the helper threads of pieces.h; -w: jaxlib's FFI headers warn under GCC 12
+# no OpenMP runtime); -w: jaxlib's FFI headers warn under GCC 12
 FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-fopenmp-simd",
-         "-pthread",
          "-std=c++17", "-shared", "-fPIC", "-w")
 
 
