@@ -210,7 +210,9 @@ def machine_info(lammps_version) -> dict:
                     break
     except OSError:
         pass
-    info = dict(cpu_model=cpu, nproc=os.cpu_count(),
+    from jaxgran.core import native
+
+    info = dict(cpu_model=cpu, cpu_vectors=native.vector_extension(), nproc=os.cpu_count(),
                 nproc_available=len(os.sched_getaffinity(0)), platform=platform.platform(),
                 python=platform.python_version(), lammps_version=lammps_version)
     try:

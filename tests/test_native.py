@@ -211,3 +211,20 @@ def test_a_failed_compilation_says_why(tmp_path, monkeypatch):
     with pytest.raises(native.NativeBuildError, match="compiling broken.cc failed"):
         native.build()
     assert list((tmp_path / "cache").iterdir()) == []  # no half-written library left
+
+
+@pytest.mark.parametrize("cpuinfo, expected", [
+    ("model name\t: AMD EPYC\nflags\t\t: fpu sse sse4_2 avx avx2 fma\n", "avx2"),
+    ("model name\t: AMD EPYC\nflags\t\t: fpu avx avx2 avx512f avx512bw avx512vl\n", "avx512"),
+    ("processor\t: 0\nFeatures\t: fp asimd evtstrm aes crc32\n", "neon"),
+    ("model name\t: Old\nflags\t\t: fpu sse sse2\n", "unknown"),
+    ("", "unknown"),
+])
+def test_the_vector_extension_is_the_widest_the_cpu_reports(cpuinfo, expected):
+    # summary.json's machine.cpu_vectors: KVM guests of one model name differ in it
+    assert native.vector_extension(cpuinfo) == expected
+
+
+def test_the_vector_extension_of_this_machine_is_named():
+    names = {name for name, _ in native.VECTOR_FLAGS} | {"unknown"}
+    assert native.vector_extension() in names

@@ -136,6 +136,31 @@ def _cpu_signature() -> str:
         return platform.processor() or platform.machine()
 
 
+#: the vector extensions `vector_extension` names, widest first, with the `/proc/cpuinfo`
+#: flag that shows each
+VECTOR_FLAGS = (("avx512", "avx512f"), ("avx2", "avx2"), ("avx", "avx"), ("sse4.2", "sse4_2"),
+                ("sve", "sve"), ("neon", "asimd"))
+
+
+def vector_extension(cpuinfo: str | None = None) -> str:
+    """The widest vector extension this CPU reports (`VECTOR_FLAGS`: "avx512", "avx2", ...;
+    "unknown" where `/proc/cpuinfo` has no flags): what `-march=native` builds the kernels
+    for, so a run's speed can be told apart on CPUs of one model name with different vector
+    widths (a KVM guest shows "AMD EPYC" for both). `cpuinfo`: that file's text (default:
+    read it)."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return "unknown"
+    text = cpuinfo
+    flags = set()
+    for line in text.splitlines():
+        if line.startswith(("flags", "Features")):
+            flags.update(line.split(":", 1)[1].split())
+    return next((name for name, flag in VECTOR_FLAGS if flag in flags), "unknown")
+
+
 def _cache_dir() -> Path:
     """`$JAXGRAN_CACHE_DIR`, else `~/.cache/jaxgran`, else (not writable) a per-user temporary
     directory."""

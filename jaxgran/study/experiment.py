@@ -310,7 +310,7 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
 
 
 def machine() -> dict:
-    """What ran: the CPU's model, the cores this process could use (XLA's thread pool),
+    """What ran: the CPU's model and widest vector extension, the cores this process could use (XLA's thread pool),
     JAX's platform and version, whether the native CPU kernels ran, Python's version; so a
     `wall_time_s` can be compared with another machine's."""
     import platform
@@ -327,7 +327,8 @@ def machine() -> dict:
                        if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return dict(cpu=cpu, cpu_threads=len(os.sched_getaffinity(0)) if hasattr(
+    return dict(cpu=cpu, cpu_vectors=native.vector_extension(),
+                cpu_threads=len(os.sched_getaffinity(0)) if hasattr(
                     os, "sched_getaffinity") else os.cpu_count(),
                 platform=jax.default_backend(), jax=jax.__version__,
                 native_kernels=bool(native.available()) and jax.default_backend() == "cpu",
