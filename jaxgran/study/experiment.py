@@ -310,9 +310,9 @@ def summarize(config: dict, samples: dict, n_grains: int, steps: int, wall_time_
 
 
 def machine() -> dict:
-    """What ran: the CPU's model and widest vector extension, the cores this process could use (XLA's thread pool),
-    JAX's platform and version, whether the native CPU kernels ran, Python's version; so a
-    `wall_time_s` can be compared with another machine's."""
+    """What ran: the CPU's model and widest vector extension, the cores this process could
+    use (XLA's thread pool), JAX's platform and version, whether the native CPU kernels ran,
+    Python's version; so a `wall_time_s` can be compared with another machine's."""
     import platform
 
     import jax
