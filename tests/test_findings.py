@@ -53,7 +53,12 @@ def _scatter(points):
 def test_finding_1_lists_fig7_curves_and_judges_them_all(findings):
     row = findings._finding_1(_scatter(_points(findings, {(0.5, 0.5): 2.0, (0.0, 0.5): 2.0})))
     assert "fraction 0, mu 0.5: 2" in row["measured"] and row["verdict"] == "reproduced"
-    # one curve far from V^2 (its exponent 1 +- 0.03) fails the finding
+    # one curve far from V^2 (its exponent 1 +- 0.03): the finding holds only in part, and
+    # the verdict names that curve
     off = _scatter(_points(findings, {(0.5, 0.5): 2.0, (1.0, 0.0): 1.0}))
-    assert findings._finding_1(off)["verdict"] == "not reproduced"
+    assert findings._finding_1(off)["verdict"] == ("partly: V^2 within errors except for "
+                                                   "fraction 1, mu 0")
+    # every curve far from it: not reproduced
+    far = _scatter(_points(findings, {(0.5, 0.5): 2.6, (1.0, 0.0): 1.0}))
+    assert findings._finding_1(far)["verdict"] == "not reproduced"
     assert findings._finding_1([])["verdict"] == "open"

@@ -331,12 +331,13 @@ def findings(points: list[dict]) -> list[dict]:
 
 def _finding_1(points: list[dict]) -> dict:
     """The V exponent of BASE's curve and of each of Fig. 7's curves that has at least two
-    seeds over three velocities or more; reproduced when every measured exponent is within two
-    standard errors of 2."""
+    seeds; reproduced when every measured exponent is within two standard errors of 2, partly
+    when some are (the verdict names the curves that are not), not reproduced when none is."""
     slope, slope_err, n, vs = exponent(points)
     measured = (f"exponent {_pm(slope, slope_err)} over V = "
                 f"{', '.join(f'{v:g}' for v in vs)} m/s ({n} seeds)")
-    consistent = [abs(slope - 2) <= 2 * slope_err] if n >= 2 else []
+    base = f"fraction {BASE['dumbbell_fraction']:g}, mu {BASE['mu']:g}"
+    judged = {base: abs(slope - 2) <= 2 * slope_err} if n >= 2 else {}
     curves = []
     for fraction, mu in FIG7_CURVES:
         s_c, e_c, n_c, vs_c = exponent(points, dumbbell_fraction=fraction, mu=mu)
@@ -344,12 +345,20 @@ def _finding_1(points: list[dict]) -> dict:
             curves.append(f"fraction {fraction:g}, mu {mu:g}: {_pm(s_c, e_c)} over "
                           f"{len(vs_c)} velocities ({n_c} seeds)")
         if n_c >= 2:
-            consistent.append(abs(s_c - 2) <= 2 * e_c)
+            judged[f"fraction {fraction:g}, mu {mu:g}"] = abs(s_c - 2) <= 2 * e_c
     if curves:
         measured += "; Fig. 7's curves: " + "; ".join(curves)
-    ok = None if n < 2 else all(consistent)
+    off = [name for name, ok in judged.items() if not ok]
+    if n < 2:
+        verdict = "open"
+    elif not off:
+        verdict = "reproduced"
+    elif len(off) < len(judged):
+        verdict = "partly: V^2 within errors except for " + ", ".join(off)
+    else:
+        verdict = "not reproduced"
     return dict(number=1, paper="F_D ~ V^2 for V > 0.01 m/s", measured=measured,
-                verdict=_verdict(ok))
+                verdict=verdict)
 
 
 def _spread(rows) -> float:
