@@ -7,13 +7,15 @@
 `run.sh` lays them out), its `config.toml`, `summary.json` and `timeseries.csv` (no packings,
 checkpoints or sample arrays) into `results/SWEEP/scan_NNN/MEMBER/`, and each sweep's
 `sweep.csv` when there is one. A member still
-running is copied as it stands (its `summary.json` is absent: "running" in the table).
+running is copied as it stands (its `summary.json` is absent: "running" in the table). A
+member that will not go on (its checkpoints lost) has a one-line `incomplete.txt` beside its
+files in `results/`, saying why: "incomplete" in the table, its figures what it reached.
 
 The table, per member (`member_row`):
 
 - `outcome`: `steady` (the run reached its travel), `jammed` (stopped by the overlap guard:
   the grains in front of the intruder were pressed past `run.max_overlap` of a radius),
-  `running`;
+  `running`, `incomplete` (stopped for good before its travel: `incomplete.txt` says why);
 - `slope`: dF/dX (N/m), least squares of the drag against the intruder's travel X over the
   samples after the transient (for a run stopped before the transient ended, over its
   second half; the drag, N_c and wall forces are averaged over the same samples), with its
@@ -73,8 +75,13 @@ def read_series(path: Path) -> dict:
     return {k: np.array([float(r[k]) for r in rows]) for k in names}
 
 
+#: the file that marks a member stopped for good (see the module docstring)
+INCOMPLETE = "incomplete.txt"
+
+
 def load(results: Path = RESULTS) -> list[dict]:
-    """Every collected member: `config`, `summary` (or None while running), `series`."""
+    """Every collected member: `config`, `summary` (or None while running), `series`,
+    `incomplete` (the text of its `incomplete.txt`, or None)."""
     members = []
     for folder in sorted(results.glob("*/scan_*/[0-9][0-9][0-9]*")):
         summary = folder / "summary.json"
@@ -82,7 +89,9 @@ def load(results: Path = RESULTS) -> list[dict]:
             folder=str(folder.relative_to(results)),
             config=tomllib.loads((folder / "config.toml").read_text()),
             summary=json.loads(summary.read_text()) if summary.exists() else None,
-            series=read_series(folder / "timeseries.csv")))
+            series=read_series(folder / "timeseries.csv"),
+            incomplete=((folder / INCOMPLETE).read_text().strip()
+                        if (folder / INCOMPLETE).exists() else None)))
     return members
 
 
@@ -107,11 +116,12 @@ def _block_error(y, n_blocks: int = 10) -> float:
     return float(means.std(ddof=1) / math.sqrt(len(means)))
 
 
-def member_outcome(summary: dict | None) -> str:
-    """`running` (no summary yet), `jammed` (stopped by the overlap guard), `stopped` (another
-    error) or `steady` (reached its travel)."""
+def member_outcome(summary: dict | None, incomplete: str | None = None) -> str:
+    """`running` (no summary yet), `incomplete` (no summary, and an `incomplete.txt`), `jammed`
+    (stopped by the overlap guard), `stopped` (another error) or `steady` (reached its
+    travel)."""
     if summary is None:
-        return "running"
+        return "incomplete" if incomplete else "running"
     if summary.get("error"):
         return "jammed" if "overlap" in summary["error"] else "stopped"
     return "steady"
@@ -133,7 +143,7 @@ def member_row(member: dict) -> dict:
         gap = second.mean() - first.mean()
         band = 2 * math.hypot(_block_error(first), _block_error(second))
         plateau = "yes" if abs(gap) <= band else "no"
-    outcome = member_outcome(s)
+    outcome = member_outcome(s, member.get("incomplete"))
     return dict(
         folder=member["folder"], lx=c["system"]["lx"], h=c["system"]["h"],
         phi=c["system"]["phi"], seed=c["system"]["seed"], mu=c["contact"]["mu"],
