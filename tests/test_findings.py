@@ -62,3 +62,17 @@ def test_finding_1_lists_fig7_curves_and_judges_them_all(findings):
     far = _scatter(_points(findings, {(0.5, 0.5): 2.6, (1.0, 0.0): 1.0}))
     assert findings._finding_1(far)["verdict"] == "not reproduced"
     assert findings._finding_1([])["verdict"] == "open"
+
+
+def test_finding_3_compares_the_frictionless_fractions_at_every_velocity(findings):
+    fractions, velocities = [0.0, 0.5, 1.0], [0.01, 0.025, 0.05, 0.1, 0.25]
+    same = _points(findings, {(f, 0.0): 2.0 for f in fractions})
+    row = findings._finding_3(same, fractions, velocities)
+    assert "at V = 0.01: 1.00, V = 0.025: 1.00" in row["measured"]
+    assert row["verdict"] == "reproduced"
+    # dumbbells alone with another exponent: equal at V = 1 m/s (c V^e), so 0.25^-0.5 = 2x
+    # at 0.25 m/s (BASE's V) and 0.01^-0.5 = 10x at 0.01 m/s: not independent of the fraction
+    apart = _points(findings, {(0.0, 0.0): 2.0, (0.5, 0.0): 2.0, (1.0, 0.0): 1.5})
+    row = findings._finding_3(apart, fractions, velocities)
+    assert "largest / smallest 2.00" in row["measured"] and "V = 0.01: 10.00" in row["measured"]
+    assert row["verdict"] == "not reproduced"

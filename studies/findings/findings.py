@@ -243,12 +243,7 @@ def findings(points: list[dict]) -> list[dict]:
                     verdict=_verdict(None if not friction["rows"] else
                                      friction["verdict"] == "rises")))
 
-    frictionless = trend(points, "drag", "dumbbell_fraction", fractions, mu=0.0)
-    spread = _spread(frictionless["rows"])
-    out.append(dict(number=3, paper="without friction, drag nearly independent of dumbbell "
-                    "fraction", measured="drag (N) at " + _trend_text(frictionless, "fraction")
-                    + f"; largest / smallest {spread:.2f}",
-                    verdict=_verdict(None if not frictionless["rows"] else spread < 1.5)))
+    out.append(_finding_3(points, fractions, velocities))
 
     paired = [(f, *paired_ratio(points, "drag", dict(dumbbell_fraction=f),
                                 dict(dumbbell_fraction=f, mu=0.0))) for f in fractions]
@@ -359,6 +354,26 @@ def _finding_1(points: list[dict]) -> dict:
         verdict = "not reproduced"
     return dict(number=1, paper="F_D ~ V^2 for V > 0.01 m/s", measured=measured,
                 verdict=verdict)
+
+
+def _finding_3(points: list[dict], fractions: list, velocities: list) -> dict:
+    """Without friction, the drag's largest / smallest over the dumbbell fractions at BASE's V
+    and at each other V where every fraction is measured (Fig. 7a); reproduced when each
+    ratio is below 1.5."""
+    frictionless = trend(points, "drag", "dumbbell_fraction", fractions, mu=0.0)
+    spread = _spread(frictionless["rows"])
+    measured = ("drag (N) at " + _trend_text(frictionless, "fraction")
+                + f"; largest / smallest {spread:.2f}")
+    spreads = {}
+    for v in velocities:
+        rows = trend(points, "drag", "dumbbell_fraction", fractions, mu=0.0, velocity=v)["rows"]
+        if len(rows) == len(fractions) and not math.isclose(v, BASE["velocity"]):
+            spreads[v] = _spread(rows)
+    if spreads:
+        measured += "; at " + ", ".join(f"V = {v:g}: {s:.2f}" for v, s in spreads.items())
+    ok = None if not frictionless["rows"] else max([spread, *spreads.values()]) < 1.5
+    return dict(number=3, paper="without friction, drag nearly independent of dumbbell "
+                "fraction", measured=measured, verdict=_verdict(ok))
 
 
 def _spread(rows) -> float:
