@@ -153,9 +153,8 @@ def vector_extension(cpuinfo: str | None = None) -> str:
             cpuinfo = Path("/proc/cpuinfo").read_text()
         except OSError:
             return "unknown"
-    text = cpuinfo
     flags = set()
-    for line in text.splitlines():
+    for line in cpuinfo.splitlines():
         if line.startswith(("flags", "Features")):
             flags.update(line.split(":", 1)[1].split())
     return next((name for name, flag in VECTOR_FLAGS if flag in flags), "unknown")
