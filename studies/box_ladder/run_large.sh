@@ -9,3 +9,5 @@ export JAXGRAN_CPU_THREADS="${JAXGRAN_CPU_THREADS:-1}"
 python -m jaxgran.cli sweep "$here/configs/h1.2.toml" --out "$out/large" "$@"
 python -m jaxgran.cli sweep "$here/configs/h1.2.toml" "$here/configs/h1.2_seeds.toml" \
     --out "$out/large" "$@"
+# seed 2 on its own (h1.2_seeds.toml's seed-2 member was never finished)
+python -m jaxgran.cli sweep "$here/configs/h1.2_seed2.toml" --out "$out/large_s2" "$@"
