@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -99,9 +100,14 @@ def test_a_velocity_list_is_a_scan_not_a_run():
         experiment.step_count(config)
 
 
-def jaxgran(*args, **kw):
-    return subprocess.Popen([sys.executable, "-m", "jaxgran.cli", *args],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+def jaxgran(*args, log: Path):
+    """`jaxgran ARGS` in a child process, its output into the file `log`. Not into a pipe: a
+    pipe nobody reads until the child ends fills up (64 kB) and stops the child, and XLA can
+    write that much to stderr (on some AVX-512 CPUs a line per program loaded from the
+    compilation cache; README, "The compilation cache")."""
+    with open(log, "w") as out:
+        return subprocess.Popen([sys.executable, "-m", "jaxgran.cli", *args], stdout=out,
+                                stderr=subprocess.STDOUT, text=True)
 
 
 def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_path):
@@ -110,19 +116,21 @@ def test_killed_and_resumed_run_matches_an_uninterrupted_one(packing_file, tmp_p
                       "run.checkpoint_every=1000", "output.dump_every=1000"]:
         sets += ["--set", o]
     whole, broken = tmp_path / "whole", tmp_path / "broken"
-    reference = jaxgran("run", "--out", str(whole), "--quiet", *sets)
-    victim = jaxgran("run", "--out", str(broken), "--quiet", *sets)
+    logs = {name: tmp_path / f"{name}.log" for name in ("reference", "victim", "resumed")}
+    tail = lambda name: logs[name].read_text()[-2000:]  # noqa: E731
+    reference = jaxgran("run", "--out", str(whole), "--quiet", *sets, log=logs["reference"])
+    victim = jaxgran("run", "--out", str(broken), "--quiet", *sets, log=logs["victim"])
     deadline = time.time() + 300
     while not (broken / "checkpoint.npz").exists():
-        assert victim.poll() is None, victim.communicate()
-        assert time.time() < deadline
+        assert victim.poll() is None, tail("victim")
+        assert time.time() < deadline, tail("victim")
         time.sleep(0.05)
     os.kill(victim.pid, signal.SIGKILL)
     victim.wait()
     assert not (broken / "summary.json").exists()  # it really was interrupted
-    resumed = jaxgran("resume", str(broken), "--quiet")
-    assert resumed.wait(timeout=300) == 0, resumed.communicate()
-    assert reference.wait(timeout=300) == 0, reference.communicate()
+    resumed = jaxgran("resume", str(broken), "--quiet", log=logs["resumed"])
+    assert resumed.wait(timeout=300) == 0, tail("resumed")
+    assert reference.wait(timeout=300) == 0, tail("reference")
     # bit-identical: the same text, number for number
     assert (broken / "timeseries.csv").read_text() == (whole / "timeseries.csv").read_text()
     a = json.loads((whole / "summary.json").read_text())

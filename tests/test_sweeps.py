@@ -225,12 +225,16 @@ def test_a_killed_sweep_run_again_ends_with_the_uninterrupted_table(packing_file
     sweeps.sweep([cfg.load(path)], whole)
     broken = tmp_path / "broken"
     command = [sys.executable, "-m", "jaxgran.cli", "sweep", str(path), "--out", str(broken)]
-    victim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # its output into a file, not a pipe that nobody reads while it runs (a full pipe stops
+    # the child: test_experiment.py's `jaxgran`)
+    log = tmp_path / "victim.log"
+    with open(log, "w") as out:
+        victim = subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT, text=True)
     first = broken / "scan_000" / "000_velocity=0.25"
     deadline = time.time() + 300
     while not (first / "checkpoint.npz").exists():
-        assert victim.poll() is None, victim.communicate()
-        assert time.time() < deadline
+        assert victim.poll() is None, log.read_text()[-2000:]
+        assert time.time() < deadline, log.read_text()[-2000:]
         time.sleep(0.05)
     os.kill(victim.pid, signal.SIGKILL)
     victim.wait()
