@@ -32,6 +32,14 @@ using jaxgran::richardson;
 using jaxgran::rows_of;
 using jaxgran::Rows;
 using jaxgran::run_pieces;
+
+// The row kernels compiled without loop vectorization (GCC's optimize attribute; other
+// compilers keep their defaults), so that a row's result does not depend on the split.
+#if defined(__GNUC__) && !defined(__clang__)
+#define ROWS_NOT_VECTORIZED __attribute__((optimize("no-tree-vectorize", "no-tree-slp-vectorize")))
+#else
+#define ROWS_NOT_VECTORIZED
+#endif
 using jaxgran::Sizes;
 using jaxgran::sizes_of;
 
@@ -118,8 +126,8 @@ struct DriftVjpOut {
 };
 
 // One member's drift vjp: disks [d0, d1), bodies [b0, b1) and their lobes' rows.
-// (the arrays as __restrict parameters: without them GCC vectorizes no row loop)
-void drift_vjp_rows_kernel(const double* __restrict v, const double* __restrict w, const double*
+// Not vectorized (ROWS_NOT_VECTORIZED): see kick_vjp_rows_kernel.
+ROWS_NOT_VECTORIZED void drift_vjp_rows_kernel(const double* __restrict v, const double* __restrict w, const double*
                            __restrict f, const double* __restrict t, const double* __restrict bq,
                            const double* __restrict bv, const double* __restrict bw, const double*
                            __restrict bf, const double* __restrict bt, const double* __restrict
@@ -235,8 +243,11 @@ struct KickVjpOut {
 };
 
 // One member's kick vjp: disks [d0, d1), bodies [b0, b1) and their lobes' rows.
-// (the arrays as __restrict parameters: without them GCC vectorizes no row loop)
-void kick_vjp_rows_kernel(const double* __restrict f, const double* __restrict t, const double*
+// Not vectorized: vectorized by GCC 12 for AVX-512, a body's row came out 1 ulp different in
+// the vector loop and in its remainder, so its result depended on where the rows were split
+// over threads (tests/test_native_step.py's split test, bodies at the ends of pieces; not
+// FMA contraction: -ffp-contract=off left it). These loops are ~1% of a gradient's time.
+ROWS_NOT_VECTORIZED void kick_vjp_rows_kernel(const double* __restrict f, const double* __restrict t, const double*
                           __restrict v, const double* __restrict w, const double* __restrict bq,
                           const double* __restrict bv, const double* __restrict bw, const double*
                           __restrict mass, const double* __restrict inertia, const double*
