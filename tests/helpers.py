@@ -1,6 +1,8 @@
 """Small systems and step loops shared by the tests (compiled once per shape)."""
 
 import functools
+import importlib.util
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -94,3 +96,12 @@ def pushed_chain_atoms():
     return jg.lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3, intruder_diameter=0.02,
                             spacing=1.0005, polydispersity=0.0, speed=0.05, seed=5)
 
+
+def study_module(path: str):
+    """A study's script (`studies/...py`, not a package) imported from its file, under a name
+    of its own so that two studies' modules never collide."""
+    file = Path(__file__).parent.parent / path
+    spec = importlib.util.spec_from_file_location(f"study_{file.parent.name}_{file.stem}", file)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -1,21 +1,14 @@
 """The box ladder's outcome of a member (`studies/box_ladder/ladder.py`): from its summary and
 its `incomplete.txt`."""
 
-import importlib.util
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).parent.parent
+from helpers import study_module
 
 
 @pytest.fixture(scope="module")
 def ladder():
-    path = ROOT / "studies" / "box_ladder" / "ladder.py"
-    spec = importlib.util.spec_from_file_location("box_ladder_study", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return study_module("studies/box_ladder/ladder.py")
 
 
 @pytest.mark.parametrize("summary, incomplete, outcome", [

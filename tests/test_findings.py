@@ -1,22 +1,15 @@
 """The findings study's statistics (`studies/findings/findings.py`) on made-up points whose
 answers are known: the V exponent of each of Fig. 7's curves, per seed then over seeds."""
 
-import importlib.util
 import math
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).parent.parent
+from helpers import study_module
 
 
 @pytest.fixture(scope="module")
 def findings():
-    path = ROOT / "studies" / "findings" / "findings.py"
-    spec = importlib.util.spec_from_file_location("findings_study", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return study_module("studies/findings/findings.py")
 
 
 def _points(findings, exponents: dict, seeds=(0, 1, 2)):
