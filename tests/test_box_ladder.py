@@ -1,7 +1,6 @@
 """The box ladder's outcome of a member (`studies/box_ladder/ladder.py`): from its summary and
 its `incomplete.txt`."""
 
-
 import pytest
 from helpers import study_module
 

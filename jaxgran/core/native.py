@@ -124,16 +124,24 @@ def mode() -> str:
     return value
 
 
+@functools.lru_cache(maxsize=1)
+def _cpuinfo() -> str | None:
+    """`/proc/cpuinfo`'s text, or None where there is none."""
+    try:
+        return Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return None
+
+
 def _cpu_signature() -> str:
     """What `-march=native` depends on: the CPU's model and feature flags."""
-    try:
-        text = Path("/proc/cpuinfo").read_text()
-        lines = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))]
-        return "\n".join(sorted(set(lines)))
-    except OSError:
+    text = _cpuinfo()
+    if text is None:
         import platform
 
         return platform.processor() or platform.machine()
+    lines = [ln for ln in text.splitlines() if ln.startswith(("model name", "flags"))]
+    return "\n".join(sorted(set(lines)))
 
 
 #: the vector extensions `vector_extension` names, widest first, with the `/proc/cpuinfo`
@@ -148,12 +156,10 @@ def vector_extension(cpuinfo: str | None = None) -> str:
     for, so a run's speed can be told apart on CPUs of one model name with different vector
     widths (a KVM guest shows "AMD EPYC" for both). `cpuinfo`: that file's text (default:
     read it)."""
-    if cpuinfo is None:
-        try:
-            cpuinfo = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            return "unknown"
+    cpuinfo = _cpuinfo() if cpuinfo is None else cpuinfo
     flags = set()
+    if cpuinfo is None:
+        return "unknown"
     for line in cpuinfo.splitlines():
         if line.startswith(("flags", "Features")):
             flags.update(line.split(":", 1)[1].split())
