@@ -138,6 +138,11 @@ def profile(program, theta):
     print("| primitive | pass | share | thunks |\n|---|---|---|---|")
     for (primitive, stage), ns in total.most_common(15):
         print(f"| {primitive} | {stage} | {100 * ns / whole:.1f}% | {count[(primitive, stage)]} |")
+    print("\n| pass | share | thunks |\n|---|---|---|")
+    for stage in ("forward", "recomputed forward", "transpose"):
+        ns = sum(v for (_, s), v in total.items() if s == stage)
+        thunks = sum(v for (_, s), v in count.items() if s == stage)
+        print(f"| {stage} | {100 * ns / whole:.1f}% | {thunks} |")
 
 
 def main():
