@@ -12,10 +12,13 @@ called once to warm up, then timed):
 - `window`: the mean-drag window the gradient differentiates (`gradients.window_mean_drag`:
   the same steps in checkpointed chunks, lists rebuilt at each chunk start), forward only;
 - `grad, JAX-law backward` and `grad, native backward`: `jax.value_and_grad` of that window
-  with `forces.NATIVE_BACKWARD` False and True (the step's halves differentiated by their
-  native vjp kernels, `integrate.NATIVE_STEP_BACKWARD`, in both);
-- `grad, native backward, JAX halves' vjp`: the native pair backward with the halves
-  differentiated by the JAX halves' vjp, as before their native vjp (not with `--jax-halves`);
+  with `forces.NATIVE_BACKWARD` False and True (the step's halves differentiated as by
+  default, `integrate.NATIVE_STEP_BACKWARD`: the kick by its native vjp kernel, the drift by
+  the JAX vjp);
+- `grad, native backward, native halves' vjp` and `..., JAX halves' vjp`: the native pair
+  backward with both halves differentiated by their native vjp kernels
+  (`NATIVE_STEP_BACKWARD = True`) and by the JAX halves' vjp (False; not with
+  `--jax-halves`);
 and the ratios gradient / forward for both forwards. Min (median) over `--rounds`. Then the
 pair forces' pieces alone, us per call at the window's start (a scan of 200 calls): the
 forward kernel, the native vjp kernel, the JAX law's vjp. `--json PATH` writes the timings
@@ -47,8 +50,10 @@ from jaxgran.sensitivity import chunk_samples_for, gradient_lists
 from jaxgran.simulation import default_skin
 
 
-#: the gradient with the native pair backward and the step's native halves differentiated by
-#: the JAX halves' vjp (`integrate.NATIVE_STEP_BACKWARD = False`), as before their native vjp
+#: the gradient with the native pair backward and both native halves differentiated by their
+#: native vjp kernels (`integrate.NATIVE_STEP_BACKWARD = True`), and by the JAX halves' vjp
+#: (False); the default differentiates the kick by its kernel and the drift by JAX
+HALVES_NATIVE_VJP = "grad, native backward, native halves' vjp"
 HALVES_JAX_VJP = "grad, native backward, JAX halves' vjp"
 
 
@@ -188,9 +193,11 @@ def main():
     t0 = time.perf_counter()
     programs["window"] = jax.jit(window).lower(theta).compile()
     compile_s = {"window": time.perf_counter() - t0}
-    variants = [("grad, JAX-law backward", False, True), ("grad, native backward", True, True)]
-    if integrate.NATIVE_STEP:  # the native halves: also with their old backward, the JAX vjp
-        variants.insert(1, (HALVES_JAX_VJP, True, False))
+    default_halves = integrate.NATIVE_STEP_BACKWARD
+    variants = [("grad, JAX-law backward", False, default_halves),
+                ("grad, native backward", True, default_halves)]
+    if integrate.NATIVE_STEP:  # the native halves: both by their kernels, both by JAX
+        variants[1:1] = [(HALVES_NATIVE_VJP, True, True), (HALVES_JAX_VJP, True, False)]
     for name, native_backward, native_step_backward in variants:
         # the backward pass is chosen when the window is traced: a fresh trace for each (the
         # compiled programs already held stay valid)
@@ -200,7 +207,7 @@ def main():
         t0 = time.perf_counter()
         programs[name] = jax.jit(jax.value_and_grad(window)).lower(theta).compile()
         compile_s[name] = time.perf_counter() - t0
-    forces.NATIVE_BACKWARD = integrate.NATIVE_STEP_BACKWARD = True
+    forces.NATIVE_BACKWARD, integrate.NATIVE_STEP_BACKWARD = True, default_halves
 
     def run_simulate():
         out = jg.simulate(state, system, params, dt, steps, sample_every=every, skin=skin)
@@ -223,11 +230,12 @@ def main():
                                             results["grad, native backward"])
     agreement = max(abs(float(grad_n[k]) - float(grad_j[k])) / max(abs(float(grad_j[k])),
                                                                      1e-300) for k in wrt)
-    if HALVES_JAX_VJP in results:
-        grad_h = results[HALVES_JAX_VJP][1]
-        halves = max(abs(float(grad_n[k]) - float(grad_h[k])) / max(abs(float(grad_h[k])),
-                                                                     1e-300) for k in wrt)
-        print(f"\nthe halves' native vjp and their JAX vjp: gradients agree to {halves:.1e}")
+    for name in (HALVES_NATIVE_VJP, HALVES_JAX_VJP):
+        if name in results:
+            grad_h = results[name][1]
+            halves = max(abs(float(grad_n[k]) - float(grad_h[k])) / max(abs(float(grad_h[k])),
+                                                                         1e-300) for k in wrt)
+            print(f"\n{name} and the default: gradients agree to {halves:.1e}")
     best = {k: min(v) for k, v in times.items()}
     median = {k: statistics.median(v) for k, v in times.items()}
     print(f"\nmean drag {float(value_n):.6g} N (window forward {float(results['window']):.6g}, "

@@ -4,7 +4,9 @@ state to rounding after one step and after a few hundred on a crowded lattice of
 dumbbells with walls and an intruder (and in a box periodic in x and y), with background
 damping, with no dumbbells and with no free disks, under `vmap` (a batch against its members
 one by one), split over threads (the rows are computed alone: bit-identical whatever the
-split), and its gradient against the JAX step's; and the halves' native vjps
+split), and its gradient against the JAX step's with either backward of the halves (the JAX
+halves' vjp, the native vjps, and the default: the kick's native vjp, the drift's JAX vjp);
+and the halves' native vjps
 (`integrate_vjp.cc`, `native.drift_vjp`, `native.kick_vjp`) against `jax.vjp` of the JAX
 halves on random rows (the constants', dt's and the damping rate's cotangents included), split
 over threads and under `vmap`."""
@@ -31,6 +33,13 @@ pytestmark = pytest.mark.skipif(os.environ.get(native.ENVIRONMENT_VARIABLE) == "
 @pytest.fixture(scope="module", params=["walls_intruder", "periodic_xy"])
 def crowded(request):
     return crowded_lattice(request.param == "periodic_xy", FRICTIONAL, DT)
+
+
+@pytest.fixture
+def native_vjps(monkeypatch):
+    """The halves differentiated by their native vjp kernels (read when a gradient is
+    traced; the default is the JAX halves' vjp)."""
+    monkeypatch.setattr(integrate, "NATIVE_STEP_BACKWARD", True)
 
 
 def _advance(step_function, state, system, lists, params, steps):
@@ -108,7 +117,10 @@ def test_vmap_matches_members(crowded):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-def test_gradient_matches_the_jax_step(crowded):
+@pytest.mark.parametrize("native_step_backward", [False, True, None])
+def test_gradient_matches_the_jax_step(crowded, native_step_backward, monkeypatch):
+    if native_step_backward is not None:  # None: the default, the kick's kernel only
+        monkeypatch.setattr(integrate, "NATIVE_STEP_BACKWARD", native_step_backward)
     system, state, lists = crowded
 
     def mean_speed(kn, step_function):
@@ -213,7 +225,11 @@ def test_half_vjps_under_vmap_match_members():
                 np.testing.assert_array_equal(np.asarray(x)[j], np.asarray(y))
 
 
-def test_gradient_runs_the_native_vjps(crowded):
+@pytest.mark.parametrize("native_step_backward", [False, True, None])
+def test_gradient_runs_the_chosen_vjps(crowded, native_step_backward, monkeypatch):
+    # the native vjp kernels only where asked; by default (None) the kick's only
+    if native_step_backward is not None:
+        monkeypatch.setattr(integrate, "NATIVE_STEP_BACKWARD", native_step_backward)
     system, state, lists = crowded
 
     def speed(kn):  # two steps: the first step's drift is independent of kn
@@ -222,10 +238,15 @@ def test_gradient_runs_the_native_vjps(crowded):
                        .particles.velocity ** 2)
 
     text = jax.jit(jax.grad(speed)).lower(jg.ContactParams().kn).as_text()
-    assert native.DRIFT_VJP_TARGET in text and native.KICK_VJP_TARGET in text
+    expected = ((False, True) if native_step_backward is None
+                else (native_step_backward,) * 2)
+    for target, wanted in zip((native.DRIFT_VJP_TARGET, native.KICK_VJP_TARGET), expected,
+                              strict=True):
+        assert (target in text) == wanted, target
+    assert native.DRIFT_TARGET in text and native.KICK_TARGET in text  # the forward native
 
 
-def test_other_platforms_lower_the_jax_halves_vjp(crowded):
+def test_other_platforms_lower_the_jax_halves_vjp(crowded, native_vjps):
     # lowered for CUDA (no GPU needed to lower), the step's gradient holds none of the halves'
     # native calls; for the CPU it holds their vjp kernels
     system, state, lists = crowded
@@ -247,7 +268,7 @@ def test_other_platforms_lower_the_jax_halves_vjp(crowded):
 
 
 @pytest.mark.parametrize("wrt", ["density", "viscous", "dt"])
-def test_gradient_through_the_custom_vjp_matches_the_jax_step(crowded, wrt):
+def test_gradient_through_the_custom_vjp_matches_the_jax_step(crowded, wrt, native_vjps):
     # the halves' constants (every mass and inertia scaled, as `rho_A` does), the damping
     # rate and dt reach the native vjps through `_native_or_jax`: the gradient against the JAX
     # step's

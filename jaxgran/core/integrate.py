@@ -187,10 +187,17 @@ def _spins(disk_spin, body_spin, walls: int):
                             jnp.zeros((walls,), disk_spin.dtype)])
 
 
-def _native_or_jax(native_half, native_vjp, jax_half):
+def _native_backward_of(name: str) -> bool:
+    """Whether the half `name` ("drift", "kick") is differentiated by its native vjp kernel
+    (`NATIVE_STEP_BACKWARD`: a bool for both halves, or a dict by half)."""
+    choice = NATIVE_STEP_BACKWARD
+    return bool(choice[name] if isinstance(choice, dict) else choice)
+
+
+def _native_or_jax(name, native_half, native_vjp, jax_half):
     """`native_half` on the CPU, `jax_half` on other platforms, differentiated by `native_vjp`
-    on the CPU and by the vjp of `jax_half` elsewhere (the kernels mirror `jax_half` and its
-    vjp to rounding; `NATIVE_STEP_BACKWARD = False` takes `jax_half`'s vjp everywhere)."""
+    on the CPU where `NATIVE_STEP_BACKWARD` says so for `name` and by the vjp of `jax_half`
+    otherwise (the kernels mirror `jax_half` and its vjp to rounding)."""
 
     @jax.custom_vjp
     def half(*args):
@@ -203,7 +210,7 @@ def _native_or_jax(native_half, native_vjp, jax_half):
         return jax.vjp(jax_half, *args)[1](cotangent)
 
     def backward(args, cotangent):
-        if not NATIVE_STEP_BACKWARD:
+        if not _native_backward_of(name):
             return jax_backward(args, cotangent)
         return jax.lax.platform_dependent(args, cotangent, cpu=native_vjp,
                                           default=jax_backward)
@@ -212,13 +219,16 @@ def _native_or_jax(native_half, native_vjp, jax_half):
     return half
 
 
-_native_drift = _native_or_jax(native.drift, native.drift_vjp, jax_drift)
-_native_kick = _native_or_jax(native.kick, native.kick_vjp, jax_kick)
+_native_drift = _native_or_jax("drift", native.drift, native.drift_vjp, jax_drift)
+_native_kick = _native_or_jax("kick", native.kick, native.kick_vjp, jax_kick)
 
-#: whether the native halves are differentiated by their native vjp kernels
-#: (`integrate_vjp.cc`, True) or by the JAX halves' vjp (False: for comparisons; read when a
-#: gradient is traced)
-NATIVE_STEP_BACKWARD = True
+#: which native halves are differentiated by their native vjp kernels (`integrate_vjp.cc`)
+#: rather than by the JAX halves' vjp: True or False for both, or a dict by half. By default
+#: the kick by its kernel and the drift by the JAX vjp, the faster in a whole gradient
+#: (`benchmarks/RESULTS.md`, "Gradient cost"): the drift kernel's scalar rows (the bodies'
+#: rotation, divisions and square roots) cost more than XLA's vjp, which also drops the
+#: cotangents nothing uses; the kick kernel beats XLA's. Read when a gradient is traced.
+NATIVE_STEP_BACKWARD = {"drift": False, "kick": True}
 
 #: whether `step` runs its two halves in the native kernels on the CPU in float64 (True) or
 #: in JAX (False: for comparisons; read when a function is traced)
@@ -232,8 +242,9 @@ def step(state: State, system: System, lists: ContactLists, params: ContactParam
     (`native.drift`, `native.kick`: one pass over the rows each, split over threads) where they
     are available; elsewhere, and with `NATIVE_STEP = False`, in JAX (`jax_drift`,
     `jax_kick`). The two agree to rounding (`tests/test_native_step.py`), and so do their
-    gradients: the native halves' is the native vjp kernels' (`native.drift_vjp`,
-    `native.kick_vjp`), the JAX halves' their vjp."""
+    gradients: each native half is differentiated by its native vjp kernel
+    (`native.drift_vjp`, `native.kick_vjp`) or by the JAX half's vjp, as
+    `NATIVE_STEP_BACKWARD` says."""
     if NATIVE_STEP and state.particles.position.dtype == jnp.float64 and native.available():
         return _step(state, system, lists, params, dt, _native_drift, _native_kick)
     return _jax_step(state, system, lists, params, dt)

@@ -148,16 +148,23 @@ def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_sampl
         # the lists' pair masses must be those of theta already for the setup forces
         lists, state = _rebuilt(lists, state, system, skin)
         state = evaluate_forces(state, system, lists, params, dt, False)
-    # recompute each chunk's steps in the backward pass instead of storing them
+    # recompute each chunk's steps in the backward pass instead of storing them, except the
+    # last chunk's: the backward pass starts there, so its stored steps are what recomputing
+    # it would hold at that moment anyway (the same peak memory, one chunk's forward less)
     chunk = functools.partial(_chunk, skin=skin, sample_every=sample_every,
                               n_samples=chunk_samples)
-    if remat:
-        chunk = jax.checkpoint(chunk)
     masks = mask.reshape(n_chunks, chunk_samples)
-    (state, _), (sums, moved, overflow) = jax.lax.scan(
-        lambda c, m: chunk(c, m, system, params, dt), (state, lists), masks)
+    stored = 1 if remat else n_chunks
+    recomputed = jax.checkpoint(chunk) if remat else chunk
+    carry, outs = (state, lists), []
+    for part, body in ((masks[:-stored], recomputed), (masks[-stored:], chunk)):
+        if part.shape[0]:
+            carry, out = jax.lax.scan(lambda c, m, f=body: f(c, m, system, params, dt), carry,
+                                      part)
+            outs.append(out)
+    sums, moved, overflow = (jnp.concatenate(parts) for parts in zip(*outs, strict=True))
     mean = jnp.sum(sums) / jnp.maximum(jnp.sum(mask), 1.0)
-    return mean, (jnp.max(moved), jnp.any(overflow), state)
+    return mean, (jnp.max(moved), jnp.any(overflow), carry[0])
 
 
 def window_mean_drag(theta: dict, state: State, system: System, lists, params: ContactParams,

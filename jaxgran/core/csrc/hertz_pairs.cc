@@ -586,9 +586,9 @@ __attribute__((optimize("no-trapping-math"))) inline PairGrad pair_law_vjp(
                   g_kn, g_kt, g_gamma_n, g_gamma_t, g_mu, g_dt, g_lx, g_ly, t};
 }
 
-// The adjoint over slots [k_begin, k_end) into per-slot cotangents (no stores into particles, so it
-// vectorizes, as law_loop), the per-slot inputs' cotangents written directly, the scalars'
-// summed. `g_particle` is [3, N]: the cotangents of force x, y and of r_m t (torque / r_m
+// The adjoint over the `count` slots listed in `slots` (those that may touch, see
+// touching_slots) into per-slot cotangents (no stores into particles, so it vectorizes, as
+// law_loop), the per-slot inputs' cotangents written directly, the scalars' summed. `g_particle` is [3, N]: the cotangents of force x, y and of r_m t (torque / r_m
 // times r_m) per particle, 0 on rows >= n_mobile (the forward's scatter drops those).
 template <bool periodic_y, bool update_spring>
 __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
@@ -600,7 +600,7 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
     const double* __restrict g_spring_out, double* __restrict g_spring_in,
     double* __restrict g_rad_i, double* __restrict g_rad_j, double* __restrict g_meff,
     double* __restrict g_red, double* __restrict pair_g, double* __restrict g_scalars,
-    int64_t n, int64_t k_total, int64_t k_begin, int64_t k_end) {
+    int64_t n, int64_t k_total, const int32_t* __restrict slots, int64_t count) {
   const int32_t last = static_cast<int32_t>(n - 1);
   const double* __restrict gpx = g_particle;
   const double* __restrict gpy = g_particle + n;
@@ -617,8 +617,10 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
   double s_kn = 0.0, s_kt = 0.0, s_gn = 0.0, s_gt = 0.0, s_mu = 0.0, s_dt = 0.0, s_lx = 0.0,
          s_ly = 0.0;
   // (the sums reorder freely: a vectorized reduction, rounding-level differences only)
+  // (the slots are distinct: the stores indexed by k do not collide)
 #pragma omp simd reduction(+ : s_kn, s_kt, s_gn, s_gt, s_mu, s_dt, s_lx, s_ly)
-  for (int64_t k = k_begin; k < k_end; ++k) {
+  for (int64_t c = 0; c < count; ++c) {
+    const int64_t k = slots[c];
     const bool cand = (pi[k] <= last) & (pj[k] <= last);
     const int32_t i = pi[k] < 0 ? 0 : (pi[k] > last ? last : pi[k]);
     const int32_t j = pj[k] < 0 ? 0 : (pj[k] > last ? last : pj[k]);
@@ -663,13 +665,46 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
   g_scalars[7] = s_ly;
 }
 
-// Step 3 of the vjp for slots [k_begin, k_end): the per-slot cotangents `pair_g` [7, K]
-// scattered into `acc` [N, 6] (see grain_forces_vjp_one).
+// The slots of [k_begin, k_end) whose pair may touch, in order, into `slots`; returns their
+// count. Only those get a nonzero cotangent (the adjoint's outputs are where(touching, ., 0)),
+// and after a rebuild with a skin most candidate pairs do not touch. The test is the law's
+// (minimum image, rsq < (r_i + r_j)^2) with a margin of 1e-9 relative, so that a contraction
+// into fused multiply-adds here and not in the law cannot drop a pair: a slot let through
+// that does not touch gets zeros from the adjoint. Two passes: a vectorized flag per slot,
+// then the compaction. `flags` holds k_end - k_begin bytes.
+template <bool periodic_y>
+int64_t touching_slots(const Law& law, const double* __restrict x,
+                       const int32_t* __restrict pi, const int32_t* __restrict pj,
+                       const double* __restrict rad_i, const double* __restrict rad_j,
+                       int64_t n, int64_t k_begin, int64_t k_end, uint8_t* __restrict flags,
+                       int32_t* __restrict slots) {
+  const int32_t last = static_cast<int32_t>(n - 1);
+#pragma omp simd
+  for (int64_t k = k_begin; k < k_end; ++k) {
+    const bool cand = (pi[k] <= last) & (pj[k] <= last);
+    const int32_t i = pi[k] < 0 ? 0 : (pi[k] > last ? last : pi[k]);
+    const int32_t j = pj[k] < 0 ? 0 : (pj[k] > last ? last : pj[k]);
+    double dx = x[2 * i] - x[2 * j], dy = x[2 * i + 1] - x[2 * j + 1];
+    dx = dx - law.lx * std::nearbyint(dx * law.inv_lx);
+    if constexpr (periodic_y) dy = dy - law.ly * std::nearbyint(dy * law.inv_ly);
+    const double radsum = rad_i[k] + rad_j[k];
+    flags[k - k_begin] = cand & (dx * dx + dy * dy < radsum * radsum * (1.0 + 1e-9));
+  }
+  int64_t count = 0;
+  for (int64_t k = k_begin; k < k_end; ++k) {
+    slots[count] = static_cast<int32_t>(k);
+    count += flags[k - k_begin];
+  }
+  return count;
+}
+
+// Step 3 of the vjp for the `count` slots listed in `slots`: the per-slot cotangents `pair_g`
+// [7, K] scattered into `acc` [N, 6] (see grain_forces_vjp_one).
 inline void scatter_pair_cotangents(const double* __restrict pair_g,
                                     const int32_t* __restrict pi,
                                     const int32_t* __restrict pj, double* __restrict acc,
-                                    int64_t n, int64_t k_total, int64_t k_begin,
-                                    int64_t k_end) {
+                                    int64_t n, int64_t k_total,
+                                    const int32_t* __restrict slots, int64_t count) {
   const double* __restrict p_dx = pair_g;
   const double* __restrict p_dy = pair_g + k_total;
   const double* __restrict p_vrx = pair_g + 2 * k_total;
@@ -678,7 +713,8 @@ inline void scatter_pair_cotangents(const double* __restrict pair_g,
   const double* __restrict p_wj = pair_g + 5 * k_total;
   const double* __restrict p_t = pair_g + 6 * k_total;
   const int64_t last = n - 1;
-  for (int64_t k = k_begin; k < k_end; ++k) {
+  for (int64_t c = 0; c < count; ++c) {
+    const int64_t k = slots[c];
     const int64_t si = pi[k], sj = pj[k];
     // (empty slots clip both sides to N - 1 and add zeros there)
     double* a = acc + 6 * (si < 0 ? 0 : (si > last ? last : si));
@@ -764,6 +800,7 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
   auto loop = periodic_y
                   ? (update_spring ? law_vjp_loop<true, true> : law_vjp_loop<true, false>)
                   : (update_spring ? law_vjp_loop<false, true> : law_vjp_loop<false, false>);
+  auto touching = periodic_y ? touching_slots<true> : touching_slots<false>;
   const int64_t pieces = split.pieces;
   const size_t acc_size = 6 * static_cast<size_t>(n) + 8;  // [N, 6] and the 8 scalar sums
   std::vector<double>& extra = vjp_piece_buffers();
@@ -772,10 +809,22 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
     const int64_t k0 = split.begin(p), k1 = split.end(p);
     double* __restrict own = pieces > 1 ? extra.data() + p * acc_size : acc;
     double* __restrict own_s = pieces > 1 ? own + 6 * n : g_s;
+    // the slots that touch (a thread's own buffers: one piece at a time per thread); the
+    // others' per-slot cotangents are zeros
+    static thread_local std::vector<uint8_t> flags;
+    static thread_local std::vector<int32_t> slots;
+    flags.resize(std::max<int64_t>(k1 - k0, 1));
+    slots.resize(std::max<int64_t>(k1 - k0, 1));
+    const int64_t count = touching(law, x, pi, pj, rad_i, rad_j, n, k0, k1, flags.data(),
+                                   slots.data());
+    for (double* out : {g_spring, g_spring + k_total, g_rad_i, g_rad_j, g_meff, g_red}) {
+      std::fill(out + k0, out + k1, 0.0);
+    }
     loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp,
-         g_spring, g_rad_i, g_rad_j, g_meff, g_red, pair_g, own_s, n, k_total, k0, k1);
+         g_spring, g_rad_i, g_rad_j, g_meff, g_red, pair_g, own_s, n, k_total,
+         slots.data(), count);
     for (int64_t m = 0; m < 6 * n; ++m) own[m] = 0.0;
-    scatter_pair_cotangents(pair_g, pi, pj, own, n, k_total, k0, k1);
+    scatter_pair_cotangents(pair_g, pi, pj, own, n, k_total, slots.data(), count);
   });
   if (pieces == 1) {
     copy_out_cotangents(acc, g_tq, g_x, g_v, g_w, g_r, n, n_mobile, 0, n);
