@@ -4,7 +4,8 @@ backward pass of `forces.grain_forces`: every cotangent leaf to rounding, with r
 cotangents, on states that take every branch of the law (no contact, sticking and sliding
 contacts, sliding without a spring, a grazing contact, a pair exactly at contact distance,
 grain-wall, dumbbell lobes, the periodic edges), in both spring modes; a pair one ulp into
-contact (ill-conditioned: a looser tolerance); under `vmap`; lowered for another platform (no
+contact (ill-conditioned: a looser tolerance), both with the law on a list of the touching
+slots and on whole pieces; under `vmap`; lowered for another platform (no
 native call); and the gradient of a windowed mean drag through 400 steps with either backward
 pass."""
 
@@ -203,8 +204,21 @@ def _branches(config_name, system, state, lists, update_spring):
     assert touches(n_disks + 3, 15)  # lobe-disk
 
 
+@pytest.fixture(params=["listed", "ranged", "default"])
+def vjp_path(request, monkeypatch):
+    """The vjp kernel's law on the list of touching slots everywhere, on whole pieces
+    everywhere, or as chosen by the share that touches (`native.VJP_DENSE_PERCENT`, read
+    when a call is traced: the caches are cleared)."""
+    percent = {"listed": 101, "ranged": -1}.get(request.param)
+    if percent is not None:
+        monkeypatch.setattr(native, "VJP_DENSE_PERCENT", percent)
+    jax.clear_caches()
+    yield request.param
+    jax.clear_caches()
+
+
 @pytest.mark.parametrize("update_spring", [True, False])
-def test_vjp_matches_the_jax_laws(config, update_spring):
+def test_vjp_matches_the_jax_laws(config, update_spring, vjp_path):
     config_name, (system, state, lists) = config
     _branches(config_name, system, state, lists, update_spring)
     args = _inputs(system, state, lists)
@@ -228,7 +242,7 @@ def test_vjp_matches_the_jax_laws(config, update_spring):
             assert float(got[7]) == 0.0
 
 
-def test_vjp_one_ulp_into_contact():
+def test_vjp_one_ulp_into_contact(vjp_path):
     # a pair one ulp (1.7e-18 m) into contact: the cotangents of its positions are ~1e10
     # (d sqrt(overlap) / d overlap ~ overlap^-1/2) and finite; they are ill-conditioned, the
     # JAX law's own, jitted and not, differ by 5e-10 relative there

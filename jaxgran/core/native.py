@@ -109,6 +109,13 @@ MIN_ROWS_PER_PIECE = 2048
 #: the same for the integration step's two halves (`drift`, `kick`), in mobile rows: a row
 #: costs a few nanoseconds, a hand-off to the pool microseconds
 MIN_ROWS_PER_STEP_PIECE = 2048
+#: the vjp kernel differentiates only the pair slots that touch (the others' cotangents are
+#: zeros), through a list of them where fewer than this percentage of a piece's slots touch
+#: and over the whole piece where more do: the list's gathers and scatters cost more per slot
+#: than the slots they skip once most touch (break-even measured near 60% on an AVX2 CPU,
+#: benchmarks/RESULTS.md, "Gradient cost"). Read when a call is traced; the tests set 0 and
+#: 101 to take one path everywhere.
+VJP_DENSE_PERCENT = 55
 
 
 class NativeBuildError(RuntimeError):
@@ -323,7 +330,8 @@ def grain_forces_vjp(position, velocity, spin, spring, lists, system, params, dt
     g_force, g_torque, g_spring = (jnp.asarray(c, jnp.float64) for c in cotangent)
     g_floats = call(*floats[:4], lists.pair_i.astype(jnp.int32),
                     lists.pair_j.astype(jnp.int32), *floats[4:], g_force, g_torque, g_spring,
-                    **_attributes(system, update_spring))
+                    **_attributes(system, update_spring),
+                    dense_percent=np.int64(VJP_DENSE_PERCENT))
     return back(tuple(g_floats))
 
 

@@ -377,7 +377,7 @@ struct PairGrad {
 // at all (the kernel 1.5x slower on an AVX2 CPU). The values are the same; only the FP
 // exception flags, which nothing reads, may differ.
 template <bool periodic_y, bool update_spring>
-__attribute__((optimize("no-trapping-math"))) inline PairGrad pair_law_vjp(
+__attribute__((optimize("no-trapping-math"), always_inline)) inline PairGrad pair_law_vjp(
     const Law& law, double dx, double dy, double vrx, double vry, double wi, double wj,
     double ri, double rj, double meff, double reduced, bool cand, double sx0, double sy0,
     double gfx, double gfy, double gt, double gsx, double gsy) {
@@ -590,7 +590,7 @@ __attribute__((optimize("no-trapping-math"))) inline PairGrad pair_law_vjp(
 // touching_slots) into per-slot cotangents (no stores into particles, so it vectorizes, as
 // law_loop), the per-slot inputs' cotangents written directly, the scalars' summed. `g_particle` is [3, N]: the cotangents of force x, y and of r_m t (torque / r_m
 // times r_m) per particle, 0 on rows >= n_mobile (the forward's scatter drops those).
-template <bool periodic_y, bool update_spring>
+template <bool periodic_y, bool update_spring, bool indexed>
 __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
     const Law& law, const double* __restrict x, const double* __restrict v,
     const double* __restrict w, const int32_t* __restrict pi, const int32_t* __restrict pj,
@@ -600,7 +600,8 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
     const double* __restrict g_spring_out, double* __restrict g_spring_in,
     double* __restrict g_rad_i, double* __restrict g_rad_j, double* __restrict g_meff,
     double* __restrict g_red, double* __restrict pair_g, double* __restrict g_scalars,
-    int64_t n, int64_t k_total, const int32_t* __restrict slots, int64_t count) {
+    int64_t n, int64_t k_total, const int32_t* __restrict slots, int64_t first,
+    int64_t count) {
   const int32_t last = static_cast<int32_t>(n - 1);
   const double* __restrict gpx = g_particle;
   const double* __restrict gpy = g_particle + n;
@@ -620,7 +621,7 @@ __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
   // (the slots are distinct: the stores indexed by k do not collide)
 #pragma omp simd reduction(+ : s_kn, s_kt, s_gn, s_gt, s_mu, s_dt, s_lx, s_ly)
   for (int64_t c = 0; c < count; ++c) {
-    const int64_t k = slots[c];
+    const int64_t k = indexed ? slots[c] : first + c;
     const bool cand = (pi[k] <= last) & (pj[k] <= last);
     const int32_t i = pi[k] < 0 ? 0 : (pi[k] > last ? last : pi[k]);
     const int32_t j = pj[k] < 0 ? 0 : (pj[k] > last ? last : pj[k]);
@@ -772,7 +773,8 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
                           double* __restrict g_red, double* __restrict g_r,
                           double* __restrict g_s, int64_t n, int64_t k_total,
                           int64_t n_mobile, bool periodic_y, bool update_spring,
-                          const Split& split, ffi::ThreadPool* pool) {
+                          const Split& split, int64_t dense_percent,
+                          ffi::ThreadPool* pool) {
   const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
 
   // 1. per-particle output cotangents as gathers will read them: [3, N], zero beyond
@@ -796,10 +798,18 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
   //    r_m sum t; only mobile rows are read back). Accumulated in one [N, 6] row per
   //    particle, copied out after: one cache line per side of a pair instead of four arrays
   //    (1.1x faster for the whole kernel). In pieces: each piece its slots, its own [N, 6]
-  //    and its own scalar sums, summed in piece order after.
-  auto loop = periodic_y
-                  ? (update_spring ? law_vjp_loop<true, true> : law_vjp_loop<true, false>)
-                  : (update_spring ? law_vjp_loop<false, true> : law_vjp_loop<false, false>);
+  //    and its own scalar sums, summed in piece order after. Only the slots that touch get
+  //    nonzero cotangents, and only they are scattered: the law runs on a list of them where
+  //    at most `dense_percent` of a piece's slots touch, on the whole piece where more do
+  //    (then the list's gathers and scatters cost more than the slots they skip).
+  auto listed = periodic_y ? (update_spring ? law_vjp_loop<true, true, true>
+                                            : law_vjp_loop<true, false, true>)
+                           : (update_spring ? law_vjp_loop<false, true, true>
+                                            : law_vjp_loop<false, false, true>);
+  auto ranged = periodic_y ? (update_spring ? law_vjp_loop<true, true, false>
+                                            : law_vjp_loop<true, false, false>)
+                           : (update_spring ? law_vjp_loop<false, true, false>
+                                            : law_vjp_loop<false, false, false>);
   auto touching = periodic_y ? touching_slots<true> : touching_slots<false>;
   const int64_t pieces = split.pieces;
   const size_t acc_size = 6 * static_cast<size_t>(n) + 8;  // [N, 6] and the 8 scalar sums
@@ -809,20 +819,25 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
     const int64_t k0 = split.begin(p), k1 = split.end(p);
     double* __restrict own = pieces > 1 ? extra.data() + p * acc_size : acc;
     double* __restrict own_s = pieces > 1 ? own + 6 * n : g_s;
-    // the slots that touch (a thread's own buffers: one piece at a time per thread); the
-    // others' per-slot cotangents are zeros
+    // the slots that touch (a thread's own buffers: one piece at a time per thread)
     static thread_local std::vector<uint8_t> flags;
     static thread_local std::vector<int32_t> slots;
     flags.resize(std::max<int64_t>(k1 - k0, 1));
     slots.resize(std::max<int64_t>(k1 - k0, 1));
     const int64_t count = touching(law, x, pi, pj, rad_i, rad_j, n, k0, k1, flags.data(),
                                    slots.data());
-    for (double* out : {g_spring, g_spring + k_total, g_rad_i, g_rad_j, g_meff, g_red}) {
-      std::fill(out + k0, out + k1, 0.0);
+    if (100 * count > dense_percent * (k1 - k0)) {
+      ranged(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp,
+             g_spring, g_rad_i, g_rad_j, g_meff, g_red, pair_g, own_s, n, k_total, nullptr,
+             k0, k1 - k0);
+    } else {
+      for (double* out : {g_spring, g_spring + k_total, g_rad_i, g_rad_j, g_meff, g_red}) {
+        std::fill(out + k0, out + k1, 0.0);
+      }
+      listed(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp,
+             g_spring, g_rad_i, g_rad_j, g_meff, g_red, pair_g, own_s, n, k_total,
+             slots.data(), 0, count);
     }
-    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, g_particle, g_sp,
-         g_spring, g_rad_i, g_rad_j, g_meff, g_red, pair_g, own_s, n, k_total,
-         slots.data(), count);
     for (int64_t m = 0; m < 6 * n; ++m) own[m] = 0.0;
     scatter_pair_cotangents(pair_g, pi, pj, own, n, k_total, slots.data(), count);
   });
@@ -874,7 +889,7 @@ ffi::Error GrainForcesVjpImpl(ffi::ThreadPool pool,
                               ffi::ResultBuffer<ffi::F64> g_radius,    // [n_mobile]
                               ffi::ResultBuffer<ffi::F64> g_scalars,   // [8]
                               int64_t periodic_y, int64_t update_spring, int64_t pieces,
-                              int64_t min_slots) {
+                              int64_t min_slots, int64_t dense_percent) {
   // one member, or a batch under jax.vmap ("broadcast_all", as GrainForcesImpl), each member
   // split over the pool as GrainForcesImpl's
   const int64_t n = spin.dimensions().back();
@@ -898,7 +913,7 @@ ffi::Error GrainForcesVjpImpl(ffi::ThreadPool pool,
         g_radius_j->typed_data() + bk, g_m_eff->typed_data() + bk,
         g_reduced->typed_data() + bk, g_radius->typed_data() + bm,
         g_scalars->typed_data() + b * 8, n, k_total, n_mobile, periodic_y != 0,
-        update_spring != 0, split, &pool);
+        update_spring != 0, split, dense_percent, &pool);
   }
   return ffi::Error::Success();
 }
@@ -1097,7 +1112,8 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Attr<int64_t>("periodic_y")
         .Attr<int64_t>("update_spring")
         .Attr<int64_t>("pieces")
-        .Attr<int64_t>("min_slots"));
+        .Attr<int64_t>("min_slots")
+        .Attr<int64_t>("dense_percent"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
     JaxgranHalfList, HalfListImpl,
