@@ -12,8 +12,9 @@ For each size, in a fresh worker process (so that the peak RSS is that size's):
   otherwise `bench_engine.atoms_for`'s lattice (phi ~ 0.73, also half dumbbells; a dense
   188 000 would take hours to grow on this CPU);
 - **step**: `simulate` with the bare observables (drag, N_c), after a warm-up that compiles
-  the chunk and the rebuild, `--steps` steps (rebuilds included; a reallocation of the lists
-  inside the timed call, which recompiles, is counted in the JSON);
+  the chunk and the rebuild, `--steps` steps (rebuilds included; a timed call in which the
+  lists grew, which recompiles, is timed again from where it ended, up to twice, and the
+  discarded calls are listed in the JSON);
 - **run**: the same, continuing, with `analysis.observer` (contacts re-evaluated at every
   sample: stress per particle, profile ahead, angular distribution, contact types, overlap
   guard), sampling every 100 steps as a drag run does; coarse-grained field frames are not
@@ -86,13 +87,22 @@ def worker(source: str, steps: int) -> dict:
     # each phase continues from the last one's state and lists: a warm-up that compiles the
     # chunk and the rebuild (and lets the lists grow to the contacts that form), then the timed
     # call; the sampled-analyses run comes after the bare one
+    # call; the sampled-analyses run comes after the bare one. A timed call in which the lists
+    # grew (a reallocation compiles the chunk anew, seconds) is timed again from where it
+    # ended, up to twice: the figure is the stepping's, not a compilation's
     state, lists = state0, lists0
     for name, observe in (("step", None), ("run", analysis.observer(be.DT))):
         state, lists, warm_info, warm = timed(state, lists, WARMUP, observe)
-        state, lists, info, wall = timed(state, lists, steps, observe)
+        discarded = []
+        for _ in range(3):
+            state, lists, info, wall = timed(state, lists, steps, observe)
+            if info.reallocations == 0:
+                break
+            discarded.append(dict(wall_s=wall, reallocations=info.reallocations))
         out[name] = dict(pps=system.n_mobile * steps / wall, wall_s=wall, warmup_s=warm,
                          rebuilds=info.rebuilds, reallocations=info.reallocations,
                          warmup_reallocations=warm_info.reallocations,
+                         discarded_for_reallocation=discarded,
                          redone_chunks=info.redone_chunks, list_capacity=int(lists.capacity),
                          peak_rss_mb=be.peak_rss_mb())
     return out

@@ -43,6 +43,7 @@ namespace ffi = xla::ffi;
 namespace {
 
 using jaxgran::run_pieces;
+using jaxgran::run_two_phases;
 
 // How a loop over K slots is cut into pieces: piece p holds [begin(p), end(p)), boundaries
 // on multiples of 64 slots (the half list's alignment: whole cache lines, and the same
@@ -264,8 +265,9 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
     for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
     return;
   }
-  // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer
-  run_pieces(pool, pieces, [&](int64_t p) {
+  // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer; then (phase
+  // two) the buffers summed in piece order, rows split over the pool
+  auto law_and_scatter = [&](int64_t p) {
     double* buffer = own + p * private_size;
     for (size_t m = 0; m < private_size; ++m) buffer[m] = 0.0;
     const int64_t k0 = split.begin(p), k1 = split.end(p);
@@ -273,9 +275,8 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
          pair_t, n, k_total, k0, k1);
     scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, buffer, buffer + 2, 3, 3, n_mobile, k0,
                   k1);
-  });
-  // the buffers summed in piece order, rows split over the pool
-  run_pieces(pool, pieces, [&](int64_t p) {
+  };
+  run_two_phases(pool, pieces, law_and_scatter, [&](int64_t p) {
     const int64_t m1 = row_begin(n_mobile, pieces, p + 1);
     for (int64_t m = row_begin(n_mobile, pieces, p); m < m1; ++m) {
       double fx = 0.0, fy = 0.0, t = 0.0;
@@ -815,7 +816,7 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
   const size_t acc_size = 6 * static_cast<size_t>(n) + 8;  // [N, 6] and the 8 scalar sums
   std::vector<double>& extra = vjp_piece_buffers();
   if (pieces > 1) extra.resize(pieces * acc_size);
-  run_pieces(pool, pieces, [&](int64_t p) {
+  auto piece = [&](int64_t p) {
     const int64_t k0 = split.begin(p), k1 = split.end(p);
     double* __restrict own = pieces > 1 ? extra.data() + p * acc_size : acc;
     double* __restrict own_s = pieces > 1 ? own + 6 * n : g_s;
@@ -840,13 +841,15 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
     }
     for (int64_t m = 0; m < 6 * n; ++m) own[m] = 0.0;
     scatter_pair_cotangents(pair_g, pi, pj, own, n, k_total, slots.data(), count);
-  });
+  };
   if (pieces == 1) {
+    piece(0);
     copy_out_cotangents(acc, g_tq, g_x, g_v, g_w, g_r, n, n_mobile, 0, n);
     return;
   }
-  // the pieces' rows summed in piece order (into the first piece's), rows split over the pool
-  run_pieces(pool, pieces, [&](int64_t p) {
+  // then (phase two, the same hand-off to the pool) the pieces' rows summed in piece order
+  // (into the first piece's), rows split over the pool
+  run_two_phases(pool, pieces, piece, [&](int64_t p) {
     const int64_t m0 = row_begin(n, pieces, p), m1 = row_begin(n, pieces, p + 1);
     double* __restrict total = extra.data();
     for (int64_t q = 1; q < pieces; ++q) {

@@ -44,6 +44,50 @@ void run_pieces(xla::ffi::ThreadPool* pool, int64_t count, const Body& body) {
   }
 }
 
+// Runs first(p) for p in [0, count), then, once every one of those is done, second(p) for p
+// in [0, count), with one hand-off to the pool for both (a wake-up of the pool's threads costs
+// microseconds, as much as a short phase): each thread takes phase-one pieces while there
+// are any, waits until all are done, then takes phase-two pieces. The same guarantees as
+// `run_pieces`: which thread runs a piece changes nothing, a late task finds no piece and
+// touches nothing of the caller's, and the caller returns once every piece of both phases
+// is done.
+template <typename First, typename Second>
+void run_two_phases(xla::ffi::ThreadPool* pool, int64_t count, const First& first,
+                    const Second& second) {
+  if (count <= 1 || pool == nullptr) {
+    for (int64_t p = 0; p < count; ++p) first(p);
+    for (int64_t p = 0; p < count; ++p) second(p);
+    return;
+  }
+  struct Counters {
+    std::atomic<int64_t> next_first{0}, done_first{0}, next_second{0}, done_second{0};
+  };
+  auto counters = std::make_shared<Counters>();
+  const First* first_body = &first;
+  const Second* second_body = &second;
+  auto await = [](const std::atomic<int64_t>& done, int64_t count) {
+    for (int spins = 0; done.load(std::memory_order_acquire) < count; ++spins) {
+      if (spins > 1000) std::this_thread::yield();
+    }
+  };
+  auto work = [counters, first_body, second_body, count, await]() {
+    for (int64_t p; (p = counters->next_first.fetch_add(1)) < count;) {
+      (*first_body)(p);
+      counters->done_first.fetch_add(1, std::memory_order_release);
+    }
+    // (a late task sees every phase-one piece done and no phase-two piece left)
+    await(counters->done_first, count);
+    for (int64_t p; (p = counters->next_second.fetch_add(1)) < count;) {
+      (*second_body)(p);
+      counters->done_second.fetch_add(1, std::memory_order_release);
+    }
+  };
+  const int64_t helpers = std::min<int64_t>(count, pool->num_threads()) - 1;
+  for (int64_t t = 0; t < helpers; ++t) pool->Schedule([work] { work(); });
+  work();
+  await(counters->done_second, count);
+}
+
 }  // namespace jaxgran
 
 #endif  // JAXGRAN_PIECES_H_
