@@ -57,6 +57,9 @@ struct Split {
   int64_t end(int64_t p) const {
     return p == pieces - 1 ? slots : std::min(total, (p + 1) * size);
   }
+  // one past piece p's last filled slot: the slots after it (the last piece's, beyond the
+  // list's filled part) hold no pair, and the law gives them zeros
+  int64_t filled_end(int64_t p) const { return std::min(end(p), total); }
 };
 
 // `requested` pieces (0: one per thread of the pool), at most one per `min_slots` of the
@@ -255,12 +258,17 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
   auto loop = periodic_y ? (update_spring ? law_loop<true, true> : law_loop<true, false>)
                          : (update_spring ? law_loop<false, true> : law_loop<false, false>);
 
+  // the law over the filled slots only: an empty slot's spring is zero, as the law gives it
+  // (no pair, no contact), and it adds nothing to any particle
+  const int64_t filled = split.total;
+  std::fill(sp + filled, sp + k_total, 0.0);
+  std::fill(sp + k_total + filled, sp + 2 * k_total, 0.0);
   if (pieces == 1) {  // the serial kernel: scatter straight into the outputs
     for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
     for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
     loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
-         pair_t, n, k_total, 0, k_total);
-    scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, f, tq, 2, 1, n_mobile, 0, k_total);
+         pair_t, n, k_total, 0, filled);
+    scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, f, tq, 2, 1, n_mobile, 0, filled);
     // torque_i = r_i t: summed per particle, times its radius once
     for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
     return;
@@ -270,7 +278,7 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
   auto law_and_scatter = [&](int64_t p) {
     double* buffer = own + p * private_size;
     for (size_t m = 0; m < private_size; ++m) buffer[m] = 0.0;
-    const int64_t k0 = split.begin(p), k1 = split.end(p);
+    const int64_t k0 = split.begin(p), k1 = split.filled_end(p);
     loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
          pair_t, n, k_total, k0, k1);
     scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, buffer, buffer + 2, 3, 3, n_mobile, k0,
@@ -816,8 +824,12 @@ void grain_forces_vjp_one(const double* __restrict x, const double* __restrict v
   const size_t acc_size = 6 * static_cast<size_t>(n) + 8;  // [N, 6] and the 8 scalar sums
   std::vector<double>& extra = vjp_piece_buffers();
   if (pieces > 1) extra.resize(pieces * acc_size);
+  // the slots after the list's filled part hold no pair: zero cotangents
+  for (double* out : {g_spring, g_spring + k_total, g_rad_i, g_rad_j, g_meff, g_red}) {
+    std::fill(out + split.total, out + k_total, 0.0);
+  }
   auto piece = [&](int64_t p) {
-    const int64_t k0 = split.begin(p), k1 = split.end(p);
+    const int64_t k0 = split.begin(p), k1 = split.filled_end(p);
     double* __restrict own = pieces > 1 ? extra.data() + p * acc_size : acc;
     double* __restrict own_s = pieces > 1 ? own + 6 * n : g_s;
     // the slots that touch (a thread's own buffers: one piece at a time per thread)
