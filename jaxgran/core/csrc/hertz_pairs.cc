@@ -172,9 +172,9 @@ inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double
                  touching ? sy : 0.0};
 }
 
-// The law over slots [k_begin, k_end) into per-slot results. Everything the loop touches is a restrict
-// parameter (GCC trusts restrict on parameters only) and the loop stores nothing into the
-// particles, so it vectorizes (AVX-512 gathers for the particle data).
+// The law over slots [k_begin, k_end) into per-slot results. Everything the loop touches is
+// a restrict parameter (GCC trusts restrict on parameters only) and the loop stores nothing
+// into the particles, so it vectorizes (AVX-512 gathers for the particle data).
 template <bool periodic_y, bool update_spring>
 void law_loop(const Law& law, const double* __restrict x, const double* __restrict v,
               const double* __restrict w, const int32_t* __restrict pi,
@@ -595,10 +595,12 @@ __attribute__((optimize("no-trapping-math"), always_inline)) inline PairGrad pai
                   g_kn, g_kt, g_gamma_n, g_gamma_t, g_mu, g_dt, g_lx, g_ly, t};
 }
 
-// The adjoint over the `count` slots listed in `slots` (those that may touch, see
-// touching_slots) into per-slot cotangents (no stores into particles, so it vectorizes, as
-// law_loop), the per-slot inputs' cotangents written directly, the scalars' summed. `g_particle` is [3, N]: the cotangents of force x, y and of r_m t (torque / r_m
-// times r_m) per particle, 0 on rows >= n_mobile (the forward's scatter drops those).
+// The adjoint over `count` slots into per-slot cotangents: with `indexed`, those listed in
+// `slots` (the ones that may touch, see touching_slots), else `first .. first + count` (no
+// stores into particles, so it vectorizes, as law_loop); the per-slot inputs' cotangents
+// written directly, the scalars' summed. `g_particle` is [3, N]: the cotangents of force x, y
+// and of r_m t (torque / r_m times r_m) per particle, 0 on rows >= n_mobile (the forward's
+// scatter drops those).
 template <bool periodic_y, bool update_spring, bool indexed>
 __attribute__((optimize("no-trapping-math"))) void law_vjp_loop(
     const Law& law, const double* __restrict x, const double* __restrict v,
