@@ -2,7 +2,7 @@
 velocities, and the physics that must not change on another backend. Prints one table.
 
     python benchmarks/gpu_check.py [--n 188000] [--steps 2000] [--batch 8] [--batch-n 8000]
-                                   [--dense] [--smoke]
+                                   [--gradient-steps 1000] [--dense] [--smoke]
 
 What it does, in this order (each line printed as soon as it is measured):
 
@@ -16,7 +16,10 @@ What it does, in this order (each line printed as soon as it is measured):
    per second, and the paper's V = 0.25 m/s run (3 m, 6e6 steps) extrapolated in minutes.
 4. A batch of `--batch` velocities on a `--batch-n` system (`simulate_batch`), timed the
    same way: member-particle-steps per second.
-5. Peak device memory (`memory_stats`, when the backend gives it).
+5. The gradient of a `--gradient-steps`-step window's mean drag (all 8 parameters) against
+   `simulate` over the same steps, on the default config (`gradient_ratio`; issue 20's cost
+   off the CPU, where the backward pass is JAX's own).
+6. Peak device memory (`memory_stats`, when the backend gives it).
 
 `--smoke` runs everything at tiny sizes (for checking the script on a CPU). Results are
 appended as one JSON line to `benchmarks/results/gpu_<date>.json`. Sized to finish in a few
@@ -129,6 +132,54 @@ def batch_rate(n_target: int, batch: int, steps: int) -> dict:
                 member_pps=n * steps * batch / wall, errors=[r.error for r in results])
 
 
+def gradient_ratio(steps: int, every: int = 20) -> dict:
+    """The gradient of the mean drag over a `steps`-step window (d / d all 8 parameters,
+    `gradients.window_mean_drag`, as `benchmarks/gradient_cost.py` measures on the CPU) and
+    the forward run over the same steps (`simulate`), on the default config's packing: their
+    times and ratio, min of 3 after a warm-up call each. Off the CPU the pair forces and
+    the step are JAX's, differentiated by JAX (no native kernels)."""
+    import jax
+    import jax.numpy as jnp
+
+    import jaxgran as jg
+    jg.setup()  # float64 and the cores: importing jaxgran does neither
+    from jaxgran import config as cfg
+    from jaxgran import experiment
+    from jaxgran import gradients as G
+    from jaxgran.sensitivity import chunk_samples_for, gradient_lists
+    from jaxgran.simulation import default_skin
+
+    config = cfg.load(None)
+    _, system, state, _, params, _, _ = experiment.prepare_run(config)
+    dt, skin = config["run"]["dt"], default_skin(system)
+    lists, state = gradient_lists(state, system, skin)
+    base = G.parameter_values(state, system, params, config["grains"]["areal_density"])
+    total = steps // every
+    chunk = chunk_samples_for(total, every)
+    shape = dict(n_chunks=total // chunk, chunk_samples=chunk, sample_every=every, skin=skin,
+                 setup=True)
+    theta = {k: jnp.asarray(base[k], jnp.float64) for k in G.PARAMETERS}
+    grad = jax.jit(jax.value_and_grad(
+        lambda th: G.window_mean_drag(th, state, system, lists, params, base, dt,
+                                      **shape)[0]))
+
+    def forward():
+        return jg.simulate(state, system, params, dt, total * every, sample_every=every,
+                           skin=skin)[0]
+
+    times = {}
+    for name, call in (("simulate", forward), ("gradient", lambda: grad(theta))):
+        jax.block_until_ready(call())
+        best = float("inf")
+        for _ in range(3):
+            t0 = time.perf_counter()
+            jax.block_until_ready(call())
+            best = min(best, time.perf_counter() - t0)
+        times[name] = best
+    return dict(n_grains=system.n_grains, steps=total * every, simulate_s=times["simulate"],
+                gradient_s=times["gradient"], ratio=times["gradient"] / times["simulate"])
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=188_000)
@@ -136,10 +187,11 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--batch-n", type=int, default=8000)
     ap.add_argument("--dense", action="store_true")
+    ap.add_argument("--gradient-steps", type=int, default=1000)
     ap.add_argument("--smoke", action="store_true", help="tiny sizes, for a CPU")
     a = ap.parse_args(argv)
     if a.smoke:
-        a.n, a.steps, a.batch, a.batch_n = 2000, 200, 2, 500
+        a.n, a.steps, a.batch, a.batch_n, a.gradient_steps = 2000, 200, 2, 500, 200
 
     import jax
 
@@ -164,6 +216,10 @@ def main(argv=None):
     b = out["batch"]
     say(f"batch: {b['batch']} velocities x N = {b['n_mobile']}, {b['steps']} steps in "
         f"{b['wall_s']:.2f} s: {b['member_pps']:.3g} member-particle-steps/s")
+    out["gradient"] = g = gradient_ratio(a.gradient_steps)
+    say(f"gradient: {g['n_grains']} grains, {g['steps']} steps, d mean drag / d 8 parameters "
+        f"{g['gradient_s']:.3f} s against simulate {g['simulate_s']:.3f} s: "
+        f"{g['ratio']:.2f}x")
     stats = getattr(device, "memory_stats", lambda: None)()
     if stats:
         out["peak_memory_gb"] = stats.get("peak_bytes_in_use", 0) / 1e9
@@ -172,6 +228,8 @@ def main(argv=None):
     say(f"| step, float64 | {s['n_mobile']} | 1 | {s['pps']:.3g} |")
     say(f"| batch of velocities, float64 | {b['n_mobile']} | {b['batch']} | "
         f"{b['member_pps']:.3g} |")
+    say(f"| gradient / simulate ({g['steps']} steps) | {g['n_grains']} grains | 1 | "
+        f"{g['ratio']:.2f}x |")
     path = os.path.join(HERE, "results", f"gpu_{out['date']}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path, "a") as fh:
