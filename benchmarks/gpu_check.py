@@ -144,20 +144,14 @@ def gradient_ratio(steps: int, every: int = 20) -> dict:
     import jaxgran as jg
     jg.setup()  # float64 and the cores: importing jaxgran does neither
     from jaxgran import config as cfg
-    from jaxgran import experiment
     from jaxgran import gradients as G
-    from jaxgran.sensitivity import chunk_samples_for, gradient_lists
-    from jaxgran.simulation import default_skin
 
-    config = cfg.load(None)
-    _, system, state, _, params, _, _ = experiment.prepare_run(config)
-    dt, skin = config["run"]["dt"], default_skin(system)
-    lists, state = gradient_lists(state, system, skin)
-    base = G.parameter_values(state, system, params, config["grains"]["areal_density"])
-    total = steps // every
-    chunk = chunk_samples_for(total, every)
-    shape = dict(n_chunks=total // chunk, chunk_samples=chunk, sample_every=every, skin=skin,
-                 setup=True)
+    sys.path.insert(0, HERE)
+    from gradient_cost import window_problem  # the CPU benchmark's window
+
+    system, state, lists, params, base, dt, shape = window_problem(cfg.load(None), steps,
+                                                                   every)
+    total = shape["n_chunks"] * shape["chunk_samples"]
     theta = {k: jnp.asarray(base[k], jnp.float64) for k in G.PARAMETERS}
     grad = jax.jit(jax.value_and_grad(
         lambda th: G.window_mean_drag(th, state, system, lists, params, base, dt,
@@ -165,7 +159,7 @@ def gradient_ratio(steps: int, every: int = 20) -> dict:
 
     def forward():
         return jg.simulate(state, system, params, dt, total * every, sample_every=every,
-                           skin=skin)[0]
+                           skin=shape["skin"])[0]
 
     times = {}
     for name, call in (("simulate", forward), ("gradient", lambda: grad(theta))):

@@ -68,6 +68,24 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def window_problem(config: dict, steps: int, every: int):
+    """The window a gradient is measured on: the config's packing at step 0 with lists valid
+    there, `steps` steps in checkpointed chunks of samples every `every` steps (from step 0,
+    LAMMPS-style setup).
+
+    **Returns:** `(system, state, lists, params, base, dt, shape)`: `base` the parameters'
+    values, `shape` the keyword arguments of `gradients.window_mean_drag` after `dt`."""
+    _, system, state, _, params, _, _ = experiment.prepare_run(config)
+    dt, skin = config["run"]["dt"], default_skin(system)
+    lists, state = gradient_lists(state, system, skin)
+    base = G.parameter_values(state, system, params, config["grains"]["areal_density"])
+    total = steps // every
+    chunk = chunk_samples_for(total, every)
+    shape = dict(n_chunks=total // chunk, chunk_samples=chunk, sample_every=every, skin=skin,
+                 setup=True)
+    return system, state, lists, params, base, dt, shape
+
+
 def kernel_times(state, system, lists, params, dt, repeat: int = 200, rounds: int = 5):
     """us per call of the forward kernel, the native vjp kernel and the JAX law's vjp, each in
     a scan of `repeat` calls (min over `rounds`), on the lists' slots at `state`."""
@@ -170,17 +188,11 @@ def main():
         raise SystemExit("the native kernel is not in use here: nothing to compare")
 
     config = cfg.load(a.config, overrides=a.set)
-    _, system, state, _, params, _, _ = experiment.prepare_run(config)
-    dt, every = config["run"]["dt"], a.sample_every
-    skin = default_skin(system)
-    lists, state = gradient_lists(state, system, skin)
-    base = G.parameter_values(state, system, params, config["grains"]["areal_density"])
+    every = a.sample_every
+    system, state, lists, params, base, dt, shape = window_problem(config, a.steps, every)
+    skin, chunk = shape["skin"], shape["chunk_samples"]
     wrt = G.PARAMETERS if a.wrt == "all" else tuple(a.wrt.split(","))
-    total = a.steps // every
-    chunk = chunk_samples_for(total, every)
-    shape = dict(n_chunks=total // chunk, chunk_samples=chunk, sample_every=every, skin=skin,
-                 setup=True)
-    steps = total * every
+    steps = shape["n_chunks"] * chunk * every
     theta = {k: jnp.asarray(base[k], jnp.float64) for k in wrt}
     print(f"{system.n_grains} grains ({system.n_mobile} disks and lobes, {system.n_walls} wall "
           f"disks), {lists.capacity} pair slots; window {steps} steps = {shape['n_chunks']} "

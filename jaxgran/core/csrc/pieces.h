@@ -13,6 +13,32 @@
 
 namespace jaxgran {
 
+// The pieces of one phase: piece numbers from `next` until none are left, each counted in
+// `done` once run.
+template <typename Body>
+void take_pieces(std::atomic<int64_t>& next, std::atomic<int64_t>& done, int64_t count,
+                 const Body& body) {
+  for (int64_t p; (p = next.fetch_add(1)) < count;) {
+    body(p);
+    done.fetch_add(1, std::memory_order_release);
+  }
+}
+
+// Until `done` reaches `count` (spinning, then yielding).
+inline void await_pieces(const std::atomic<int64_t>& done, int64_t count) {
+  for (int spins = 0; done.load(std::memory_order_acquire) < count; ++spins) {
+    if (spins > 1000) std::this_thread::yield();
+  }
+}
+
+// `work` on the calling thread and on up to count - 1 tasks of the pool.
+template <typename Work>
+void hand_off(xla::ffi::ThreadPool* pool, int64_t count, const Work& work) {
+  const int64_t helpers = std::min<int64_t>(count, pool->num_threads()) - 1;
+  for (int64_t t = 0; t < helpers; ++t) pool->Schedule([work] { work(); });
+  work();
+}
+
 // Runs body(p) for p in [0, count): the calling thread and up to count - 1 tasks on XLA's
 // pool take piece numbers from a shared counter until none are left. Which thread runs a
 // piece changes nothing (each writes only its own outputs); the caller returns once every
@@ -30,18 +56,10 @@ void run_pieces(xla::ffi::ThreadPool* pool, int64_t count, const Body& body) {
   };
   auto counters = std::make_shared<Counters>();
   const Body* shared_body = &body;
-  auto work = [counters, shared_body, count]() {
-    for (int64_t p; (p = counters->next.fetch_add(1)) < count;) {
-      (*shared_body)(p);
-      counters->done.fetch_add(1, std::memory_order_release);
-    }
-  };
-  const int64_t helpers = std::min<int64_t>(count, pool->num_threads()) - 1;
-  for (int64_t t = 0; t < helpers; ++t) pool->Schedule([work] { work(); });
-  work();
-  for (int spins = 0; counters->done.load(std::memory_order_acquire) < count; ++spins) {
-    if (spins > 1000) std::this_thread::yield();
-  }
+  hand_off(pool, count, [counters, shared_body, count]() {
+    take_pieces(counters->next, counters->done, count, *shared_body);
+  });
+  await_pieces(counters->done, count);
 }
 
 // Runs first(p) for p in [0, count), then, once every one of those is done, second(p) for p
@@ -65,27 +83,13 @@ void run_two_phases(xla::ffi::ThreadPool* pool, int64_t count, const First& firs
   auto counters = std::make_shared<Counters>();
   const First* first_body = &first;
   const Second* second_body = &second;
-  auto await = [](const std::atomic<int64_t>& done, int64_t count) {
-    for (int spins = 0; done.load(std::memory_order_acquire) < count; ++spins) {
-      if (spins > 1000) std::this_thread::yield();
-    }
-  };
-  auto work = [counters, first_body, second_body, count, await]() {
-    for (int64_t p; (p = counters->next_first.fetch_add(1)) < count;) {
-      (*first_body)(p);
-      counters->done_first.fetch_add(1, std::memory_order_release);
-    }
+  hand_off(pool, count, [counters, first_body, second_body, count]() {
+    take_pieces(counters->next_first, counters->done_first, count, *first_body);
     // (a late task sees every phase-one piece done and no phase-two piece left)
-    await(counters->done_first, count);
-    for (int64_t p; (p = counters->next_second.fetch_add(1)) < count;) {
-      (*second_body)(p);
-      counters->done_second.fetch_add(1, std::memory_order_release);
-    }
-  };
-  const int64_t helpers = std::min<int64_t>(count, pool->num_threads()) - 1;
-  for (int64_t t = 0; t < helpers; ++t) pool->Schedule([work] { work(); });
-  work();
-  await(counters->done_second, count);
+    await_pieces(counters->done_first, count);
+    take_pieces(counters->next_second, counters->done_second, count, *second_body);
+  });
+  await_pieces(counters->done_second, count);
 }
 
 }  // namespace jaxgran
