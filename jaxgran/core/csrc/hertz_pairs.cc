@@ -104,9 +104,12 @@ struct PairOut {
 
 // Per-pair law: inputs of slot k (and its spring sx, sy from the last step).
 // Branch-free (selects only; the two options are template arguments) so that the compiler can
-// vectorize the loop over slots.
+// vectorize the loop over slots. no-trapping-math, here and in law_loop (as in the vjp below):
+// under trapping math GCC does not evaluate both sides of a floating-point select, so without
+// AVX-512's masked operations (AVX2) it left the loop scalar. The values are the same; only
+// the FP exception flags, which nothing reads, may differ.
 template <bool periodic_y, bool update_spring>
-inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double vry, double wi,
+__attribute__((optimize("no-trapping-math"), always_inline)) inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double vry, double wi,
                         double wj, double ri, double rj, double meff, double reduced,
                         bool cand, double sx, double sy) {
   // minimum image: x always, y for periodic_y boxes (round half to even, like jnp.round;
@@ -176,7 +179,7 @@ inline PairOut pair_law(const Law& law, double dx, double dy, double vrx, double
 // a restrict parameter (GCC trusts restrict on parameters only) and the loop stores nothing
 // into the particles, so it vectorizes (AVX-512 gathers for the particle data).
 template <bool periodic_y, bool update_spring>
-void law_loop(const Law& law, const double* __restrict x, const double* __restrict v,
+__attribute__((optimize("no-trapping-math"))) void law_loop(const Law& law, const double* __restrict x, const double* __restrict v,
               const double* __restrict w, const int32_t* __restrict pi,
               const int32_t* __restrict pj,
               const double* __restrict rad_i, const double* __restrict rad_j,
