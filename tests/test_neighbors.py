@@ -112,6 +112,52 @@ def test_simulate_through_a_skin_widening_finds_every_pair():
     assert listed(again) == all_pairs(at_build, system, wider)
 
 
+def test_lists_for_a_wider_skin_keep_the_shapes_and_the_compiled_chunk():
+    """Lists allocated anew for a 1.2x wider skin, keeping the capacities of the old ones
+    (their pairs fit), list every pair and step in the chunk compiled for the old lists: a
+    skin widening costs no compilation of the steps."""
+    from jaxgran import simulation
+
+    system, state, _ = loose()
+    skin = default_skin(system)
+    lists = nl.allocate(state, system, skin)
+    state = replace(state, springs=nl.empty_springs(lists))
+    wider = nl.allocate(state, system, 1.2 * skin, keep=lists)
+    assert wider.cutoff > lists.cutoff
+    assert (wider.capacity, wider.intruder_neighbors.shape) == (
+        lists.capacity, lists.intruder_neighbors.shape)
+    assert listed(wider) == all_pairs(state.particles.position, system, 1.2 * skin)
+    run = [simulation._chunk(state, system, new, jg.ContactParams(), 2e-6, 2, 2, 5)
+           for new in (lists, wider)]
+    assert simulation._steps._cache_size() == 1
+    np.testing.assert_array_equal(run[0][0].particles.position, run[1][0].particles.position)
+
+
+def test_a_call_with_wider_lists_starts_at_their_skin():
+    """`simulate(lists=...)` without a skin starts at the skin the lists serve where that is
+    wider than the default (a skin widened in an earlier call stays)."""
+    system, state, _ = loose()
+    wide = 3 * default_skin(system)
+    lists = nl.allocate(state, system, wide)
+    served = nl.skin_served(lists, system)
+    assert nl.serves(lists, system, served) and served == pytest.approx(wide, rel=1e-12)
+    state = replace(state, springs=nl.empty_springs(lists))
+    _, _, _, info = jg.simulate(state, system, jg.ContactParams(), 2e-6, 20, sample_every=10,
+                                lists=lists)
+    assert info.skin == served and info.reallocations == 0
+
+
+@pytest.mark.parametrize("default, count, kept, expected", [
+    (130, 100, None, 130),  # nothing to keep: the default
+    (130, 100, 120, 120),  # fits with 10% to spare: kept
+    (130, 110, 120, 130),  # does not: the default
+    (90, 110, 120, 120),  # never smaller than the kept capacity
+])
+def test_allocate_keeps_a_capacity_only_where_the_count_fits_it(default, count, kept,
+                                                                 expected):
+    assert nl._kept(default, count, kept) == expected
+
+
 def test_every_batch_member_gets_the_cutoff_of_the_largest_grains():
     # same particle counts; the second member's disks 1.2x larger than the first member's
     members = [loose(), loose(scale_disks=1.2)]

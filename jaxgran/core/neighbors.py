@@ -74,6 +74,7 @@ class ContactLists:
         return self.pair_i.shape[0]
 
 
+
 def minimum_image(dx, dy, system: System):
     """Minimum-image displacement: x always periodic (length `lx`), y only for `periodic_y`."""
     dx = dx - system.lx * jnp.round(dx / system.lx)
@@ -187,7 +188,8 @@ def _pair_constants(pair_i, pair_j, intruder_neighbors, system: System):
 
 def allocate(state: State, system: System, skin: float, intruder_capacity: int | None = None,
              capacity_multiplier: float = 1.5, pair_capacity: int | None = None,
-             pair_multiplier: float = 1.2, cutoff: float | None = None) -> ContactLists:
+             pair_multiplier: float = 1.2, cutoff: float | None = None,
+             keep: ContactLists | None = None) -> ContactLists:
     """Build lists with capacities sized from the current configuration (host side, eager).
 
     **Arguments:** the current `state`, the `system`, the `skin` (m), optional capacities for
@@ -195,7 +197,11 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
     (default: `pair_multiplier` x the current count + 64; always rounded up to a multiple of
     `PAIR_ALIGNMENT`), jax-md's capacity multiplier (its candidate list and cells), and
     jax-md's `cutoff` (default and least `grain_cutoff(system, skin)`; a batch passes the
-    largest over its members, `grain_cutoff(systems, skin)`).
+    largest over its members, `grain_cutoff(systems, skin)`), and lists (or a stacked batch
+    of them) whose capacities to `keep` where the current counts fit them with
+    `KEEP_HEADROOM` to spare (for a wider skin: the same shapes, so nothing that steps on the
+    lists compiles again; where they do not fit, the default capacities, but never smaller
+    than `keep`'s).
 
     Every slot of the pair list is computed every step, padding included, so its headroom is
     kept small (1.2x measured 1.7x faster than 1.5x on a dense packing); an overflow costs a
@@ -209,13 +215,36 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
         cut = intruder_cutoff(system, skin)
         intruder_count, pair_count = (int(c) for c in _counts(nbrs.idx, state, system, skin,
                                                               cut))
+        kept_intruder, kept_pairs = ((None, None) if keep is None else
+                                     (keep.intruder_neighbors.shape[-1], keep.pair_i.shape[-1]))
         if intruder_capacity is None:
-            intruder_capacity = max(16, int(1.5 * intruder_count) + 16)
+            intruder_capacity = _kept(max(16, int(1.5 * intruder_count) + 16), intruder_count,
+                                      kept_intruder)
         if pair_capacity is None:
-            pair_capacity = int(pair_multiplier * pair_count) + 64
+            pair_capacity = _kept(int(pair_multiplier * pair_count) + 64, pair_count,
+                                  kept_pairs)
     arrays = _list_arrays_jit(nbrs.idx, nbrs.did_buffer_overflow, state, system, skin,
                               int(intruder_capacity), round_capacity(pair_capacity))
     return ContactLists(**arrays, jaxmd=nbrs, cutoff=float(cutoff))
+
+
+#: `allocate(keep=...)` keeps a capacity where the count fits it this many times over
+KEEP_HEADROOM = 1.1
+
+
+def _kept(default: int, count: int, kept: int | None) -> int:
+    """The capacity for `count` entries: `kept` where the count fits it with `KEEP_HEADROOM`,
+    else `default`, and never less than `kept`."""
+    if kept is None:
+        return default
+    return kept if KEEP_HEADROOM * count <= kept else max(default, kept)
+
+
+def for_steps(lists: ContactLists) -> ContactLists:
+    """The lists without jax-md's list and cutoff, which only a rebuild reads: what a jitted
+    chunk of steps takes, so that lists allocated for another cutoff but with the same shapes
+    reuse its compilation."""
+    return dataclasses.replace(lists, jaxmd=None, cutoff=0.0)
 
 
 # The host path of `allocate` runs each of these as one program (from the persistent
@@ -384,6 +413,15 @@ def serves(lists: ContactLists, system: System, skin: float) -> bool:
     """Whether `lists` were allocated with a cutoff that covers `skin` for `system` (host
     side; for a stacked batch, every member)."""
     return grain_cutoff(system, skin) <= lists.cutoff
+
+
+def skin_served(lists: ContactLists, system: System) -> float:
+    """The widest skin `lists` serve for `system` (`serves` holds for it): their jax-md
+    cutoff less the system's `2 r_max`."""
+    skin = lists.cutoff - 2.0 * float(np.max(np.asarray(system.radius)))
+    while skin > 0.0 and not serves(lists, system, skin):  # rounding: an ulp at most
+        skin = float(np.nextafter(skin, 0.0))
+    return max(skin, 0.0)
 
 
 def carry_springs(old: ContactLists, new: ContactLists, springs: Springs) -> Springs:

@@ -150,12 +150,20 @@ def _batch_carry(old, new, springs):
 
 
 @functools.partial(jax.jit, static_argnames=("capacity", "sample_every", "observe"))
-def _batch_chunk(states, systems, lists, params, dt, n_samples, capacity, sample_every,
+def _batch_steps(states, systems, lists, params, dt, n_samples, capacity, sample_every,
                  observe=None):
     def one(state, system, nb, p):
         return run_chunk(state, system, nb, p, dt, n_samples, capacity, sample_every, observe)
 
     return jax.vmap(one)(states, systems, lists, params)
+
+
+def _batch_chunk(states, systems, lists, params, dt, n_samples, capacity, sample_every,
+                 observe=None):
+    """The members' chunk, jitted, on lists without jax-md's part (`nl.for_steps`): lists
+    of the same shapes allocated for a wider skin reuse its compilation."""
+    return _batch_steps(states, systems, nl.for_steps(lists), params, dt, n_samples, capacity,
+                        sample_every, observe)
 
 
 # --------------------------------------------------------------------------------------------
@@ -195,8 +203,12 @@ def _prepare(states, systems, skin, lists=None, reallocate=False):
     size = states.step.shape[0]
     cutoff = nl.grain_cutoff(systems, skin)
     if lists is None or reallocate or not nl.serves(lists, systems, skin):
+        # capacities kept where the first member's counts fit them (the same shapes: no new
+        # compilation of the chunk); a member that does not fit overflows below
         template = _broadcast(nl.allocate(_first(states), _first(systems), skin,
-                                          cutoff=cutoff), size)
+                                          cutoff=cutoff,
+                                          keep=lists),
+                              size)
     else:
         template = lists
     # the common case (no overflow) in one dispatch; after an overflow the springs are

@@ -71,9 +71,17 @@ def _rebuild(lists, state, system, skin):
 
 
 @functools.partial(jax.jit, static_argnames=("capacity", "sample_every", "observe"))
-def _chunk(state, system, lists, params, dt, n_samples, capacity, sample_every, observe=None):
+def _steps(state, system, lists, params, dt, n_samples, capacity, sample_every, observe=None):
     return run_chunk(state, system, lists, params, dt, n_samples, capacity, sample_every,
                      observe)
+
+
+def _chunk(state, system, lists, params, dt, n_samples, capacity, sample_every, observe=None):
+    """`integrate.run_chunk`, jitted, on the lists without jax-md's part (`nl.for_steps`):
+    the steps never read it, and its cutoff and functions are static, so lists allocated
+    anew for a wider skin would otherwise compile the chunk again."""
+    return _steps(state, system, nl.for_steps(lists), params, dt, n_samples, capacity,
+                  sample_every, observe)
 
 
 def default_skin(system: System) -> float:
@@ -135,9 +143,11 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
     **Arguments:**
     - `state`, `system`, `params` (`ContactParams`), `dt`.
     - `n_steps`: must be a multiple of `sample_every`.
-    - `skin`: neighbor skin (m); default a tenth of the smallest grain diameter. If particles
-      move more than half of it within one sample, it is widened (up to 8x) and the chunk
-      redone; `info.skin` reports the final value.
+    - `skin`: neighbor skin (m); default a tenth of the smallest grain diameter, or the skin
+      the given `lists` were allocated for where that is wider (a skin widened in an earlier
+      call stays, as its lists do). If particles move more than half of it within one
+      sample, it is widened (up to 8x) and the chunk redone; `info.skin` reports the final
+      value.
     - `chunk_samples`: samples per compiled chunk (default: about 200 steps a chunk).
     - `lists`: lists from a previous call (reused when their capacities still fit).
     - `setup`: evaluate the initial forces first without advancing the springs, as LAMMPS's
@@ -157,7 +167,13 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
     if n_steps % sample_every:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of sample_every "
                          f"({sample_every})")
-    skin = default_skin(system) if skin is None else float(skin)
+    if skin is None:
+        skin = default_skin(system)
+        if lists is not None:
+            # lists widened in an earlier call: starting narrower would redo chunks until
+            # the skin had widened again
+            skin = max(skin, nl.skin_served(lists, system))
+    skin = float(skin)
     if chunk_samples is None:
         chunk_samples = max(1, 200 // sample_every)
     capacity = chunk_samples  # one compiled chunk serves every shorter chunk too
@@ -226,7 +242,9 @@ def _widen(saved_state, saved_lists, system, skin):
 
     **Returns:** `(lists, state, reallocations)`, the allocation counted.
     """
-    wider = nl.allocate(saved_state, system, skin)
+    # the capacities kept where the wider skin's pairs fit them: the same shapes, no new
+    # compilation of the chunk
+    wider = nl.allocate(saved_state, system, skin, keep=saved_lists)
     state = replace(saved_state, springs=nl.carry_springs(saved_lists, wider,
                                                           saved_state.springs))
     lists, state, realloc = prepare(state, system, skin, wider)
