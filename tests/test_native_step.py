@@ -103,6 +103,27 @@ def test_split_over_threads_is_bit_identical(crowded, monkeypatch):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
+@pytest.mark.parametrize("pieces", [None, 3])
+def test_in_place_updates_are_bit_identical_to_fresh_buffers(crowded, pieces, monkeypatch):
+    """The drift, the kick and the pair forces write the state and springs into their
+    operands' buffers (`native.IN_PLACE`); with fresh buffers the kernels copy the operands
+    first: the same steps bit for bit, in one piece and split over threads."""
+    system, state, lists = crowded
+    before = [np.array(leaf) for leaf in jax.tree_util.tree_leaves(state)]
+    monkeypatch.setattr(native, "PIECES", pieces)
+    monkeypatch.setattr(native, "MIN_ROWS_PER_STEP_PIECE", 16)
+    monkeypatch.setattr(native, "MIN_SLOTS_PER_PIECE", 64)
+    in_place = _advance(integrate._native_step, state, system, lists, FRICTIONAL, 20)
+    monkeypatch.setattr(native, "IN_PLACE", False)
+    fresh = _advance(integrate._native_step, state, system, lists, FRICTIONAL, 20)
+    for x, y in zip(jax.tree_util.tree_leaves(in_place), jax.tree_util.tree_leaves(fresh),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    # and the state passed in is left as it was (XLA copies an operand still in use)
+    for x, y in zip(before, jax.tree_util.tree_leaves(state), strict=True):
+        np.testing.assert_array_equal(x, np.asarray(y))
+
+
 def test_vmap_matches_members(crowded):
     system, state, lists = crowded
     params = [jg.ContactParams(mu=0.5), jg.ContactParams(mu=0.3, viscous=500.0)]

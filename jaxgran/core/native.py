@@ -118,6 +118,19 @@ MIN_ROWS_PER_STEP_PIECE = 2048
 VJP_DENSE_PERCENT = 55
 
 
+#: the drift, the kick and the pair forces update the step's state and springs in their
+#: operands' buffers (`input_output_aliases`), so that a scan of steps does not copy its
+#: carry at every step; False: fresh result buffers (the kernels then copy the operands
+#: first). Read when a call is traced (benchmarks compare the two).
+IN_PLACE = True
+
+
+def _aliases(pairs: dict) -> dict:
+    """The operand-to-result aliases of a kernel that updates those operands in place, or
+    none (`IN_PLACE`)."""
+    return dict(pairs) if IN_PLACE else {}
+
+
 class NativeBuildError(RuntimeError):
     """The kernel could not be compiled or loaded (the message says why)."""
 
@@ -306,7 +319,10 @@ def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
         jax.ShapeDtypeStruct((n_mobile,), f64),
         jax.ShapeDtypeStruct(spring.shape, f64),
     )
-    call = jax.ffi.ffi_call(TARGET, out_types, vmap_method=VMAP_METHOD)
+    # the springs (operand 3) are updated in place, into result 2: no copy of the scan's
+    # carry at every step
+    call = jax.ffi.ffi_call(TARGET, out_types, vmap_method=VMAP_METHOD,
+                            input_output_aliases=_aliases({3: 2}))
     return call(*floats[:4], lists.pair_i.astype(jnp.int32), lists.pair_j.astype(jnp.int32),
                 *floats[4:], **_attributes(system, update_spring))
 
@@ -384,7 +400,11 @@ def drift(position, velocity, spin, force, torque, body_position, orientation, b
     `available()`)."""
     out_types = _like(position, velocity, spin, body_position, orientation, body_velocity,
                       body_spin)
-    call = jax.ffi.ffi_call(DRIFT_TARGET, out_types, vmap_method=VMAP_METHOD)
+    # the state is updated in place (position, velocity, spin and the bodies' position,
+    # orientation, velocity and spin into results 0-6): no copy of the scan's carry
+    call = jax.ffi.ffi_call(DRIFT_TARGET, out_types, vmap_method=VMAP_METHOD,
+                            input_output_aliases=_aliases(
+                                {0: 0, 1: 1, 2: 2, 5: 3, 6: 4, 7: 5, 8: 6}))
     return call(position, velocity, spin, force, torque, body_position, orientation,
                 body_velocity, body_spin, body_force, body_torque, mass, inertia, body_mass,
                 body_inertia, lobe_offset, jnp.asarray(dt, jnp.float64), **_step_attributes())
@@ -398,7 +418,9 @@ def kick(force, torque, velocity, spin, orientation, body_velocity, body_spin, m
     # the stored forces have the shapes of the velocities: (force, torque, body_force,
     # body_torque, velocity, spin, body_velocity, body_spin)
     out_types = _like(*(velocity, spin, body_velocity, body_spin) * 2)
-    call = jax.ffi.ffi_call(KICK_TARGET, out_types, vmap_method=VMAP_METHOD)
+    # the velocities and spins (operands 2, 3, 5, 6) are updated in place, into results 4-7
+    call = jax.ffi.ffi_call(KICK_TARGET, out_types, vmap_method=VMAP_METHOD,
+                            input_output_aliases=_aliases({2: 4, 3: 5, 5: 6, 6: 7}))
     return call(force, torque, velocity, spin, orientation, body_velocity, body_spin, mass,
                 inertia, body_mass, body_inertia, lobe_offset, _kick_scalars(dt, viscous),
                 **_step_attributes())

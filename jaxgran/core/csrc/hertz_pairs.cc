@@ -42,6 +42,7 @@ namespace ffi = xla::ffi;
 
 namespace {
 
+using jaxgran::in_place;
 using jaxgran::run_pieces;
 using jaxgran::run_two_phases;
 
@@ -175,17 +176,17 @@ __attribute__((optimize("no-trapping-math"), always_inline)) inline PairOut pair
                  touching ? sy : 0.0};
 }
 
-// The law over slots [k_begin, k_end) into per-slot results. Everything the loop touches is
-// a restrict parameter (GCC trusts restrict on parameters only) and the loop stores nothing
-// into the particles, so it vectorizes (AVX-512 gathers for the particle data).
+// The law over slots [k_begin, k_end) into per-slot results, the springs [2, K] updated in
+// place (each slot's from its own). Everything the loop touches is a restrict parameter (GCC
+// trusts restrict on parameters only) and the loop stores nothing into the particles, so it
+// vectorizes (AVX-512 gathers for the particle data).
 template <bool periodic_y, bool update_spring>
 __attribute__((optimize("no-trapping-math"))) void law_loop(const Law& law, const double* __restrict x, const double* __restrict v,
               const double* __restrict w, const int32_t* __restrict pi,
               const int32_t* __restrict pj,
               const double* __restrict rad_i, const double* __restrict rad_j,
               const double* __restrict meff, const double* __restrict red,
-              const double* __restrict spring_in, double* __restrict spring_out,
-              double* __restrict pair_fx, double* __restrict pair_fy,
+              double* __restrict spring, double* __restrict pair_fx, double* __restrict pair_fy,
               double* __restrict pair_t, int64_t n, int64_t k_total, int64_t k_begin,
               int64_t k_end) {
   const int32_t last = static_cast<int32_t>(n - 1);
@@ -199,9 +200,9 @@ __attribute__((optimize("no-trapping-math"))) void law_loop(const Law& law, cons
     const PairOut out = pair_law<periodic_y, update_spring>(
         law, x[2 * i] - x[2 * j], x[2 * i + 1] - x[2 * j + 1], v[2 * i] - v[2 * j],
         v[2 * i + 1] - v[2 * j + 1], w[i], w[j], rad_i[k], rad_j[k], meff[k], red[k],
-        cand, spring_in[k], spring_in[k_total + k]);
-    spring_out[k] = out.sx;
-    spring_out[k_total + k] = out.sy;
+        cand, spring[k], spring[k_total + k]);
+    spring[k] = out.sx;
+    spring[k_total + k] = out.sy;
     pair_fx[k] = out.fx;
     pair_fy[k] = out.fy;
     pair_t[k] = out.t;
@@ -236,16 +237,15 @@ inline void scatter_pairs(const int32_t* __restrict pi, const int32_t* __restric
 // The forces of one member (see GrainForcesImpl for the layouts), in `split.pieces` pieces
 // on `pool`.
 void grain_forces_one(const double* __restrict x, const double* __restrict v,
-                      const double* __restrict w, const double* __restrict spring_in,
-                      const int32_t* __restrict pi, const int32_t* __restrict pj,
+                      const double* __restrict w, const int32_t* __restrict pi, const int32_t* __restrict pj,
                       const double* __restrict rad_i, const double* __restrict rad_j,
                       const double* __restrict meff, const double* __restrict red,
                       const double* __restrict r, const double* __restrict s,
                       double* __restrict f, double* __restrict tq, double* __restrict sp,
                       int64_t n, int64_t k_total, int64_t n_mobile, bool periodic_y,
                       bool update_spring, const Split& split, ffi::ThreadPool* pool) {
-  // x, v [N, 2], w [N], spring_in [2, K], pair slots [K], r (radii) [n_mobile], s (scalars)
-  // [8]; out: f [n_mobile, 2], tq [n_mobile], sp [2, K]
+  // x, v [N, 2], w [N], pair slots [K], r (radii) [n_mobile], s (scalars) [8]; out: f
+  // [n_mobile, 2], tq [n_mobile]; sp [2, K] the springs, in (the last step's) and out
   const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
 
   // the law over the slots into per-slot results (no stores to particles: vectorizable),
@@ -269,7 +269,7 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
   if (pieces == 1) {  // the serial kernel: scatter straight into the outputs
     for (int64_t m = 0; m < 2 * n_mobile; ++m) f[m] = 0.0;
     for (int64_t m = 0; m < n_mobile; ++m) tq[m] = 0.0;
-    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
+    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, sp, pair_fx, pair_fy,
          pair_t, n, k_total, 0, filled);
     scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, f, tq, 2, 1, n_mobile, 0, filled);
     // torque_i = r_i t: summed per particle, times its radius once
@@ -282,7 +282,7 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
     double* buffer = own + p * private_size;
     for (size_t m = 0; m < private_size; ++m) buffer[m] = 0.0;
     const int64_t k0 = split.begin(p), k1 = split.filled_end(p);
-    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, spring_in, sp, pair_fx, pair_fy,
+    loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, sp, pair_fx, pair_fy,
          pair_t, n, k_total, k0, k1);
     scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, buffer, buffer + 2, 3, 3, n_mobile, k0,
                   k1);
@@ -330,13 +330,13 @@ ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
   const int64_t n_mobile = radius.dimensions().back();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
   const int64_t batch = spin.element_count() / n;
+  in_place(spring, spring_out);  // the springs are updated in place
   for (int64_t b = 0; b < batch; ++b) {
     const Split split = member_split(pair_i.typed_data() + b * k_total,
                                      pair_j.typed_data() + b * k_total, n, k_total,
                                      pool.num_threads(), pieces, min_slots);
     grain_forces_one(position.typed_data() + b * 2 * n, velocity.typed_data() + b * 2 * n,
-                     spin.typed_data() + b * n, spring.typed_data() + b * 2 * k_total,
-                     pair_i.typed_data() + b * k_total, pair_j.typed_data() + b * k_total,
+                     spin.typed_data() + b * n, pair_i.typed_data() + b * k_total, pair_j.typed_data() + b * k_total,
                      radius_i.typed_data() + b * k_total, radius_j.typed_data() + b * k_total,
                      m_eff.typed_data() + b * k_total, reduced.typed_data() + b * k_total,
                      radius.typed_data() + b * n_mobile, scalars.typed_data() + b * 8,

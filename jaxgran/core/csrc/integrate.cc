@@ -37,6 +37,7 @@ namespace ffi = xla::ffi;
 
 namespace {
 
+using jaxgran::in_place;
 using jaxgran::lever;
 using jaxgran::piece_count;
 using jaxgran::richardson;
@@ -46,23 +47,27 @@ using jaxgran::run_pieces;
 using jaxgran::Sizes;
 using jaxgran::sizes_of;
 
-// One member's first half: disks [d0, d1) and bodies [b0, b1).
-void drift_rows(const double* __restrict x, const double* __restrict v, const double* __restrict w, const double* __restrict f,
-                const double* __restrict t, const double* __restrict bx, const double* __restrict bq, const double* __restrict bv,
-                const double* __restrict bw, const double* __restrict bf, const double* __restrict bt, const double* __restrict mass,
-                const double* __restrict inertia, const double* __restrict body_mass, const double* __restrict body_inertia,
-                const double* __restrict offset, double dt, double* __restrict x_out, double* __restrict v_out, double* __restrict w_out,
-                double* __restrict bx_out, double* __restrict bq_out, double* __restrict bv_out, double* __restrict bw_out, int64_t d0,
-                int64_t d1, int64_t b0, int64_t b1, int64_t n) {
+// One member's first half, in place: disks [d0, d1) and bodies [b0, b1). x, v, w and the
+// bodies' bx, bq, bv, bw are read and written (each row only by itself: a row's new values
+// depend on its own old ones, a lobe's on its body's new ones), so the call can take its
+// results in its operands' buffers (`input_output_aliases`: no copy of the loop's state).
+void drift_rows(double* __restrict x, double* __restrict v, double* __restrict w,
+                const double* __restrict f, const double* __restrict t, double* __restrict bx,
+                double* __restrict bq, double* __restrict bv, double* __restrict bw,
+                const double* __restrict bf, const double* __restrict bt,
+                const double* __restrict mass, const double* __restrict inertia,
+                const double* __restrict body_mass, const double* __restrict body_inertia,
+                const double* __restrict offset, double dt, int64_t d0, int64_t d1, int64_t b0,
+                int64_t b1, int64_t n) {
   const double half_dt = 0.5 * dt;
   for (int64_t i = d0; i < d1; ++i) {
     const double vx = v[2 * i] + half_dt * f[2 * i] / mass[i];
     const double vy = v[2 * i + 1] + half_dt * f[2 * i + 1] / mass[i];
-    v_out[2 * i] = vx;
-    v_out[2 * i + 1] = vy;
-    w_out[i] = w[i] + half_dt * t[i] / inertia[i];
-    x_out[2 * i] = x[2 * i] + dt * vx;
-    x_out[2 * i + 1] = x[2 * i + 1] + dt * vy;
+    v[2 * i] = vx;
+    v[2 * i + 1] = vy;
+    w[i] = w[i] + half_dt * t[i] / inertia[i];
+    x[2 * i] = x[2 * i] + dt * vx;
+    x[2 * i + 1] = x[2 * i + 1] + dt * vy;
   }
   for (int64_t b = b0; b < b1; ++b) {
     const double vx = bv[2 * b] + half_dt * bf[2 * b] / body_mass[b];
@@ -72,33 +77,37 @@ void drift_rows(const double* __restrict x, const double* __restrict v, const do
     const double py = bx[2 * b + 1] + dt * vy;
     double q0 = bq[2 * b], q3 = bq[2 * b + 1];
     richardson(q0, q3, spin, dt);
-    bv_out[2 * b] = vx;
-    bv_out[2 * b + 1] = vy;
-    bw_out[b] = spin;
-    bx_out[2 * b] = px;
-    bx_out[2 * b + 1] = py;
-    bq_out[2 * b] = q0;
-    bq_out[2 * b + 1] = q3;
+    bv[2 * b] = vx;
+    bv[2 * b + 1] = vy;
+    bw[b] = spin;
+    bx[2 * b] = px;
+    bx[2 * b + 1] = py;
+    bq[2 * b] = q0;
+    bq[2 * b + 1] = q3;
     for (int64_t k = 0; k < 2; ++k) {
       const int64_t row = n + 2 * b + k;
       double lx, ly;
       lever(q0, q3, offset[4 * b + 2 * k], offset[4 * b + 2 * k + 1], lx, ly);
-      x_out[2 * row] = px + lx;
-      x_out[2 * row + 1] = py + ly;
-      v_out[2 * row] = vx + -spin * ly;
-      v_out[2 * row + 1] = vy + spin * lx;
-      w_out[row] = spin;
+      x[2 * row] = px + lx;
+      x[2 * row + 1] = py + ly;
+      v[2 * row] = vx + -spin * ly;
+      v[2 * row + 1] = vy + spin * lx;
+      w[row] = spin;
     }
   }
 }
 
-// One member's second half: disks [d0, d1) and bodies [b0, b1).
-void kick_rows(const double* __restrict f, const double* __restrict t, const double* __restrict v, const double* __restrict w,
-               const double* __restrict bq, const double* __restrict bv, const double* __restrict bw, const double* __restrict mass,
-               const double* __restrict inertia, const double* __restrict body_mass, const double* __restrict body_inertia,
-               const double* __restrict offset, double dt, double c, double* __restrict f_out, double* __restrict t_out,
-               double* __restrict bf_out, double* __restrict bt_out, double* __restrict v_out, double* __restrict w_out, double* __restrict bv_out,
-               double* __restrict bw_out, int64_t d0, int64_t d1, int64_t b0, int64_t b1, int64_t n) {
+// One member's second half: disks [d0, d1) and bodies [b0, b1). The velocities and spins (v,
+// w, bv, bw) are updated in place, each row from itself (a lobe's from its body's new ones),
+// as in drift_rows.
+void kick_rows(const double* __restrict f, const double* __restrict t, double* __restrict v,
+               double* __restrict w, const double* __restrict bq, double* __restrict bv,
+               double* __restrict bw, const double* __restrict mass,
+               const double* __restrict inertia, const double* __restrict body_mass,
+               const double* __restrict body_inertia, const double* __restrict offset,
+               double dt, double c, double* __restrict f_out, double* __restrict t_out,
+               double* __restrict bf_out, double* __restrict bt_out, int64_t d0, int64_t d1,
+               int64_t b0, int64_t b1, int64_t n) {
   const double half_dt = 0.5 * dt;
   for (int64_t i = d0; i < d1; ++i) {
     const double cm = c * mass[i];
@@ -108,9 +117,9 @@ void kick_rows(const double* __restrict f, const double* __restrict t, const dou
     f_out[2 * i] = fx;
     f_out[2 * i + 1] = fy;
     t_out[i] = torque;
-    v_out[2 * i] = v[2 * i] + half_dt * fx / mass[i];
-    v_out[2 * i + 1] = v[2 * i + 1] + half_dt * fy / mass[i];
-    w_out[i] = w[i] + half_dt * torque / inertia[i];
+    v[2 * i] = v[2 * i] + half_dt * fx / mass[i];
+    v[2 * i + 1] = v[2 * i + 1] + half_dt * fy / mass[i];
+    w[i] = w[i] + half_dt * torque / inertia[i];
   }
   for (int64_t b = b0; b < b1; ++b) {
     const double q0 = bq[2 * b], q3 = bq[2 * b + 1];
@@ -137,15 +146,15 @@ void kick_rows(const double* __restrict f, const double* __restrict t, const dou
     const double vx = bv[2 * b] + half_dt * fx / body_mass[b];
     const double vy = bv[2 * b + 1] + half_dt * fy / body_mass[b];
     const double spin = bw[b] + half_dt * torque / body_inertia[b];
-    bv_out[2 * b] = vx;
-    bv_out[2 * b + 1] = vy;
-    bw_out[b] = spin;
-    v_out[2 * r0] = vx + -spin * l0y;
-    v_out[2 * r0 + 1] = vy + spin * l0x;
-    v_out[2 * r1] = vx + -spin * l1y;
-    v_out[2 * r1 + 1] = vy + spin * l1x;
-    w_out[r0] = spin;
-    w_out[r1] = spin;
+    bv[2 * b] = vx;
+    bv[2 * b + 1] = vy;
+    bw[b] = spin;
+    v[2 * r0] = vx + -spin * l0y;
+    v[2 * r0 + 1] = vy + spin * l0x;
+    v[2 * r1] = vx + -spin * l1y;
+    v[2 * r1 + 1] = vy + spin * l1x;
+    w[r0] = spin;
+    w[r1] = spin;
   }
 }
 
@@ -175,30 +184,31 @@ ffi::Error DriftImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> x,  // [N, 2]
   if (s.rows < 1) return ffi::Error::InvalidArgument("jaxgran native drift: no particles");
   const int64_t batch = w.element_count() / s.rows;
   const int64_t count = piece_count(s.n_mobile, pool.num_threads(), pieces, min_rows);
+  in_place(x, x_out);
+  in_place(v, v_out);
+  in_place(w, w_out);
+  in_place(bx, bx_out);
+  in_place(bq, bq_out);
+  in_place(bv, bv_out);
+  in_place(bw, bw_out);
   for (int64_t m = 0; m < batch; ++m) {
     const int64_t N = s.rows, n = s.n, B = s.bodies;
-    const double* xm = x.typed_data() + m * 2 * N;
     double* xo = x_out->typed_data() + m * 2 * N;
     double* vo = v_out->typed_data() + m * 2 * N;
     double* wo = w_out->typed_data() + m * N;
     run_pieces(&pool, count, [&](int64_t p) {
       const Rows r = rows_of(s, count, p);
-      drift_rows(xm, v.typed_data() + m * 2 * N, w.typed_data() + m * N,
-                 f.typed_data() + m * 2 * N, t.typed_data() + m * N,
-                 bx.typed_data() + m * 2 * B, bq.typed_data() + m * 2 * B,
-                 bv.typed_data() + m * 2 * B, bw.typed_data() + m * B,
+      drift_rows(xo, vo, wo, f.typed_data() + m * 2 * N, t.typed_data() + m * N,
+                 bx_out->typed_data() + m * 2 * B, bq_out->typed_data() + m * 2 * B,
+                 bv_out->typed_data() + m * 2 * B, bw_out->typed_data() + m * B,
                  bf.typed_data() + m * 2 * B, bt.typed_data() + m * B,
                  mass.typed_data() + m * n, inertia.typed_data() + m * n,
                  body_mass.typed_data() + m * B, body_inertia.typed_data() + m * B,
-                 offset.typed_data() + m * 4 * B, dt.typed_data()[m], xo, vo, wo,
-                 bx_out->typed_data() + m * 2 * B, bq_out->typed_data() + m * 2 * B,
-                 bv_out->typed_data() + m * 2 * B, bw_out->typed_data() + m * B, r.d0, r.d1,
-                 r.b0, r.b1, n);
+                 offset.typed_data() + m * 4 * B, dt.typed_data()[m], r.d0, r.d1, r.b0, r.b1,
+                 n);
     });
-    // walls: positions unchanged, at rest
+    // walls: positions unchanged (in place already), at rest
     for (int64_t i = s.n_mobile; i < N; ++i) {
-      xo[2 * i] = xm[2 * i];
-      xo[2 * i + 1] = xm[2 * i + 1];
       vo[2 * i] = 0.0;
       vo[2 * i + 1] = 0.0;
       wo[i] = 0.0;
@@ -234,6 +244,10 @@ ffi::Error KickImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> f,  // [n_mobile
   if (s.rows < 1) return ffi::Error::InvalidArgument("jaxgran native kick: no particles");
   const int64_t batch = w.element_count() / s.rows;
   const int64_t count = piece_count(s.n_mobile, pool.num_threads(), pieces, min_rows);
+  in_place(v, v_out);
+  in_place(w, w_out);
+  in_place(bv, bv_out);
+  in_place(bw, bw_out);
   for (int64_t m = 0; m < batch; ++m) {
     const int64_t N = s.rows, n = s.n, B = s.bodies, nm = s.n_mobile;
     const double* sc = scalars.typed_data() + m * 2;
@@ -243,15 +257,13 @@ ffi::Error KickImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> f,  // [n_mobile
     double* wo = w_out->typed_data() + m * N;
     run_pieces(&pool, count, [&](int64_t p) {
       const Rows r = rows_of(s, count, p);
-      kick_rows(f.typed_data() + m * 2 * nm, t.typed_data() + m * nm,
-                v.typed_data() + m * 2 * N, w.typed_data() + m * N,
-                bq.typed_data() + m * 2 * B, bv.typed_data() + m * 2 * B,
-                bw.typed_data() + m * B, mass.typed_data() + m * n,
+      kick_rows(f.typed_data() + m * 2 * nm, t.typed_data() + m * nm, vo, wo,
+                bq.typed_data() + m * 2 * B, bv_out->typed_data() + m * 2 * B,
+                bw_out->typed_data() + m * B, mass.typed_data() + m * n,
                 inertia.typed_data() + m * n, body_mass.typed_data() + m * B,
                 body_inertia.typed_data() + m * B, offset.typed_data() + m * 4 * B, sc[0],
                 sc[1], fo, to, bf_out->typed_data() + m * 2 * B,
-                bt_out->typed_data() + m * B, vo, wo, bv_out->typed_data() + m * 2 * B,
-                bw_out->typed_data() + m * B, r.d0, r.d1, r.b0, r.b1, n);
+                bt_out->typed_data() + m * B, r.d0, r.d1, r.b0, r.b1, n);
     });
     for (int64_t i = nm; i < N; ++i) {
       fo[2 * i] = 0.0;

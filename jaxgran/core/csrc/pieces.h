@@ -1,5 +1,5 @@
 // The thread split shared by jaxgran's native kernels (hertz_pairs.cc, integrate.cc):
-// `run_pieces` runs the pieces of one call on XLA's intra-op pool.
+// `run_pieces` runs the pieces of one call on XLA's intra-op pool; and `in_place`.
 #ifndef JAXGRAN_PIECES_H_
 #define JAXGRAN_PIECES_H_
 
@@ -12,6 +12,17 @@
 #include "xla/ffi/api/ffi.h"
 
 namespace jaxgran {
+
+// The operand's values in the result's buffer where XLA did not alias the two: the kernels
+// that update an array in place (the drift's state, the pair springs) ask for the alias
+// (`input_output_aliases` on the Python side), and a caller that does not still gets the
+// right results.
+inline void in_place(const xla::ffi::Buffer<xla::ffi::F64>& operand,
+                     xla::ffi::ResultBuffer<xla::ffi::F64>& result) {
+  if (operand.typed_data() != result->typed_data())
+    std::copy(operand.typed_data(), operand.typed_data() + operand.element_count(),
+              result->typed_data());
+}
 
 // The pieces of one phase: piece numbers from `next` until none are left, each counted in
 // `done` once run.
