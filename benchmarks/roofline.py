@@ -25,7 +25,12 @@ Writes `benchmarks/results/roofline_<date>.json` and prints a markdown table.
 
 This is the roofline of the JAX path (`JAXGRAN_NATIVE=off` unless set otherwise): XLA's
 `cost_analysis` does not see inside the native kernels' custom calls, so with them it would
-count only the rest of the step. The native kernels' timings are in `native_ab.py`.
+count only the rest of the step. With `JAXGRAN_NATIVE=auto` (the native step, the CPU's
+default) the XLA columns count only XLA's part; the minimum bytes and flops are those of the
+JAX step either way (the same model), so the last two columns, the minimum bytes over the
+measured step time against the machine's DRAM triad, are the roofline of the native step:
+
+    JAXGRAN_NATIVE=auto JAXGRAN_CPU_THREADS=2 python benchmarks/roofline.py
 """
 
 from __future__ import annotations
@@ -153,9 +158,24 @@ def step_costs(path, steps, repeats):
         step_s=seconds, pps=n / seconds,
         xla_flops=float(cost.get("flops", float("nan"))),
         xla_bytes=float(cost.get("bytes accessed", float("nan"))),
-        min_flops=jaxpr_flops(jax.make_jaxpr(step)(state, system, lists, params, DT).jaxpr),
+        min_flops=_jax_step_flops(state, system, lists, params),
         min_bytes=PAIR_BYTES * k + PARTICLE_BYTES * n,
+        native=os.environ.get("JAXGRAN_NATIVE", ""),
+        threads=len(os.sched_getaffinity(0)),
     )
+
+
+def _jax_step_flops(state, system, lists, params) -> int:
+    """The flops of the JAX step's jaxpr (the native kernels are opaque custom calls)."""
+    from jaxgran import native
+    from jaxgran.integrate import _jax_step
+
+    kept = native.available
+    native.available = lambda: False
+    try:
+        return jaxpr_flops(jax.make_jaxpr(_jax_step)(state, system, lists, params, DT).jaxpr)
+    finally:
+        native.available = kept
 
 
 def table(limits, rows):
@@ -163,8 +183,9 @@ def table(limits, rows):
         limits["fma_flops_per_s"]
     out = ["| N | pair slots | step (us) | pps | XLA bytes / particle-step | minimum bytes | "
            "XLA flops / particle-step | minimum flops | time at DRAM triad (us) | "
-           "at L2 triad (us) | at FMA rate, minimum flops (us) | measured / L2 bound |",
-           "|" + "---|" * 12]
+           "at L2 triad (us) | at FMA rate, minimum flops (us) | measured / L2 bound | "
+           "minimum bytes / step time (GB/s) | of DRAM triad |",
+           "|" + "---|" * 14]
     for r in rows:
         n = r["n_mobile"]
         t_dram = r["xla_bytes"] / bw
@@ -174,7 +195,8 @@ def table(limits, rows):
             f"| {n} | {r['pair_slots']} | {r['step_s'] * 1e6:.0f} | {fmt(r['pps'])} | "
             f"{r['xla_bytes'] / n:.0f} | {r['min_bytes'] / n:.0f} | {r['xla_flops'] / n:.0f} | "
             f"{r['min_flops'] / n:.0f} | {t_dram * 1e6:.0f} | {t_l2 * 1e6:.0f} | "
-            f"{t_flops * 1e6:.1f} | {r['step_s'] / t_l2:.1f} |")
+            f"{t_flops * 1e6:.1f} | {r['step_s'] / t_l2:.1f} | "
+            f"{r['min_bytes'] / r['step_s'] / 1e9:.2f} | {r['min_bytes'] / r['step_s'] / bw:.2f} |")
     return "\n".join(out)
 
 

@@ -2,7 +2,8 @@
 against what they replace: the force kernel against the JAX contact law (same forces, torques
 and springs to rounding on states with sliding, sticking, wall and dumbbell contacts, in both
 box kinds and both spring modes; its gradient and its `vmap`), the cell-list rebuild against
-jax-md's list (the same pair set, overflow reported), and the `JAXGRAN_NATIVE` switch."""
+jax-md's list (the same pair set, overflow reported), the springs carried to a rebuilt list
+against the JAX path's sorted search, and the `JAXGRAN_NATIVE` switch."""
 
 import os
 import shutil
@@ -147,6 +148,48 @@ def test_rebuild_gives_jax_mds_pairs(crowded, monkeypatch):
         order_a = np.lexsort((np.asarray(native_lists.pair_j), i))
         order_b = np.lexsort((np.asarray(jaxmd_lists.pair_j), np.asarray(jaxmd_lists.pair_i)))
         np.testing.assert_array_equal(a[order_a], b[order_b])
+
+
+@pytest.mark.parametrize("bigger", [False, True])
+def test_carried_springs_are_the_jax_paths(crowded, bigger, monkeypatch):
+    """The native lookup of each new pair's old slot (`native.spring_slots`) moves the springs
+    exactly as the sorted search of the JAX path does, into lists of the same or a larger
+    capacity, one member or a batch under `vmap`; other platforms lower the JAX path."""
+    system, state, lists = crowded
+    skin = default_skin(system)
+    shift = jax.random.uniform(jax.random.key(2), (system.n_mobile, 2), minval=-skin,
+                               maxval=skin)
+    p = state.particles
+    moved = replace(state, particles=replace(p, position=p.position.at[: system.n_mobile].add(
+        shift)))
+    template = (nl.allocate(moved, system, skin, pair_capacity=lists.capacity + 512)
+                if bigger else lists)
+    new = jax.jit(lambda lst, s: nl.rebuild(lst, s, system, skin))(template, moved)
+    assert _pairs(new) != _pairs(lists)
+
+    def carry(old, fresh, springs):
+        return nl.carry_springs(old, fresh, springs)
+
+    def batch(old, fresh, springs):
+        two = lambda tree: jax.tree_util.tree_map(lambda a: jnp.stack([a, a]), tree)  # noqa: E731
+        return jax.vmap(carry)(two(old), two(fresh), two(springs))
+
+    native_out = [jax.jit(f)(lists, new, state.springs) for f in (carry, batch)]
+    monkeypatch.setattr(native, "available", lambda: False)
+    jax_out = [jax.jit(f)(lists, new, state.springs) for f in (carry, batch)]
+    for a, b in zip(native_out, jax_out, strict=True):
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b),
+                        strict=True):
+            np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    moved_springs = np.asarray(native_out[0].grain)
+    assert np.count_nonzero(moved_springs) > 0
+    np.testing.assert_array_equal(np.asarray(native_out[1].grain)[0], moved_springs)
+    monkeypatch.undo()
+    for platform, expected in (("cpu", True), ("cuda", False)):
+        exported = jax.export.export(jax.jit(carry), platforms=(platform,), disabled_checks=[
+            jax.export.DisabledSafetyCheck.custom_call(native.SPRING_SLOTS_TARGET)])(
+            lists, new, state.springs)
+        assert (native.SPRING_SLOTS_TARGET in exported.mlir_module()) == expected, platform
 
 
 def test_rebuild_reports_overflow(crowded):

@@ -72,6 +72,7 @@ MODES = ("auto", "off", "require")
 TARGET = "jaxgran_grain_forces"
 VJP_TARGET = "jaxgran_grain_forces_vjp"
 HALF_LIST_TARGET = "jaxgran_half_list"
+SPRING_SLOTS_TARGET = "jaxgran_spring_slots"
 DRIFT_TARGET = "jaxgran_drift"
 KICK_TARGET = "jaxgran_kick"
 DRIFT_VJP_TARGET = "jaxgran_drift_vjp"
@@ -254,6 +255,9 @@ def _load() -> str | None:
                                     platform="cpu")
         jax.ffi.register_ffi_target(HALF_LIST_TARGET,
                                     jax.ffi.pycapsule(library.JaxgranHalfList), platform="cpu")
+        jax.ffi.register_ffi_target(SPRING_SLOTS_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranSpringSlots),
+                                    platform="cpu")
         jax.ffi.register_ffi_target(DRIFT_TARGET, jax.ffi.pycapsule(library.JaxgranDrift),
                                     platform="cpu")
         jax.ffi.register_ffi_target(KICK_TARGET, jax.ffi.pycapsule(library.JaxgranKick),
@@ -376,6 +380,18 @@ def half_list(position, system, skin, capacity: int):
                 n_disks=np.int64(system.n_disks), n_mobile=np.int64(system.n_mobile),
                 periodic_y=np.int64(bool(system.periodic_y)), pieces=np.int64(PIECES or 0),
                 min_rows=np.int64(MIN_ROWS_PER_PIECE))
+
+
+def spring_slots(old_i, old_j, new_i, new_j, n: int):
+    """Where each pair of a new half list was in an old one: `[K1]` int32, the old slot holding
+    the pair of new slot k, or -1 where none does (or slot k holds no pair). `old_i, old_j`
+    `[K0]` and `new_i, new_j` `[K1]` are particle indices, `n` (the particle count) in empty
+    slots. The matching of `neighbors.carry_springs` (call only where `available()`)."""
+    i32 = jnp.int32
+    call = jax.ffi.ffi_call(SPRING_SLOTS_TARGET, jax.ShapeDtypeStruct(new_i.shape, i32),
+                            vmap_method=VMAP_METHOD)
+    return call(*(jax.lax.stop_gradient(a).astype(i32) for a in (old_i, old_j, new_i, new_j)),
+                n=np.int64(n))
 
 
 def _step_attributes() -> dict:

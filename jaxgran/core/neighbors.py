@@ -433,15 +433,30 @@ def carry_springs(old: ContactLists, new: ContactLists, springs: Springs) -> Spr
     if old.capacity == 0:
         return Springs(grain=jnp.zeros((2, new.capacity), springs.grain.dtype),
                        intruder=_carry_intruder(old, new, springs))
-    # match pairs by key i (N + 1) + j: sort the old keys, binary-search the new ones
-    base = jnp.int64(old.jaxmd.reference_position.shape[0] + 1)
-    old_key = old.pair_i.astype(jnp.int64) * base + old.pair_j
-    new_key = new.pair_i.astype(jnp.int64) * base + new.pair_j
-    order = jnp.argsort(old_key)
-    sorted_key = old_key[order]
-    slot = jnp.clip(jnp.searchsorted(sorted_key, new_key), 0, sorted_key.shape[0] - 1)
-    found = (sorted_key[slot] == new_key) & new.candidate
-    grain = jnp.where(found[None], springs.grain[:, order[slot]], 0.0)
+    n = old.jaxmd.reference_position.shape[0]
+
+    def by_sorted_keys(old_i, old_j, new_i, new_j):
+        # match pairs by key i (N + 1) + j: sort the old keys, binary-search the new ones
+        base = jnp.int64(n + 1)
+        old_key = old_i.astype(jnp.int64) * base + old_j
+        new_key = new_i.astype(jnp.int64) * base + new_j
+        order = jnp.argsort(old_key)
+        sorted_key = old_key[order]
+        slot = jnp.clip(jnp.searchsorted(sorted_key, new_key), 0, sorted_key.shape[0] - 1)
+        found = (sorted_key[slot] == new_key) & new.candidate
+        return jnp.where(found, order[slot], -1).astype(jnp.int32)
+
+    def by_rows(*pairs):
+        # the native lookup by rows (the same slots): XLA's sort of the keys was most of a
+        # rebuild's time on the CPU
+        return native.spring_slots(*pairs, n)
+
+    pairs = (old.pair_i, old.pair_j, new.pair_i, new.pair_j)
+    if springs.grain.dtype == jnp.float64 and native.available():
+        slot = jax.lax.platform_dependent(*pairs, cpu=by_rows, default=by_sorted_keys)
+    else:
+        slot = by_sorted_keys(*pairs)
+    grain = jnp.where(slot[None] >= 0, springs.grain[:, jnp.maximum(slot, 0)], 0.0)
     return Springs(grain=grain, intruder=_carry_intruder(old, new, springs))
 
 

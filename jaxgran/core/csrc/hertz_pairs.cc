@@ -1,8 +1,9 @@
 // jaxgran's native CPU kernels, XLA FFI custom calls (Python side in jaxgran/core/native.py, which
 // compiles this file): the grain-pair contact forces of one step in one pass over the half
 // list (`JaxgranGrainForces`), their vjp (`JaxgranGrainForcesVjp`, the backward pass of
-// jax.grad), and the half list itself at a rebuild (`JaxgranHalfList`, further down). All take
-// leading batch dimensions (jax.vmap, "broadcast_all").
+// jax.grad), the half list itself at a rebuild (`JaxgranHalfList`, further down), and where
+// its pairs were in the old list (`JaxgranSpringSlots`). All take leading batch dimensions
+// (jax.vmap, "broadcast_all").
 //
 // The same law as jaxgran/core/contact.py (`hertz_history`, LAMMPS `gran/hertz/history`,
 // dampflag = 1), written once more as one loop because XLA's CPU compiler splits the JAX law
@@ -953,12 +954,14 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
                    ffi::ThreadPool* pool) {
   // x [N, 2], r (radii) [N], s (scalars) [5]; out: out_i, out_j [capacity], count []
   const double lx = s[0], ly = s[1], y_low = s[2], skin = s[3], cell_size = s[4];
+  const double quarter_lx = 0.25 * lx, quarter_ly = 0.25 * ly;
 
   // cells: nx x ny, at least cell_size wide; x periodic, y periodic or clamped (clamping keeps
   // any two points closer than a cell in the same or adjacent cells)
   const int64_t nx = std::max<int64_t>(1, static_cast<int64_t>(lx / cell_size));
   const int64_t ny = std::max<int64_t>(1, static_cast<int64_t>(ly / cell_size));
   std::vector<int64_t> cell_of(n), start(nx * ny + 1, 0), members(n);
+  std::vector<int32_t> cell_x(n), cell_y(n);
   for (int64_t p = 0; p < n; ++p) {
     double bx = std::fmod(x[2 * p], lx);
     if (bx < 0) bx += lx;
@@ -970,6 +973,8 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
     const int64_t cx = std::clamp<int64_t>(static_cast<int64_t>(bx / lx * nx), 0, nx - 1);
     const int64_t cy = std::clamp<int64_t>(static_cast<int64_t>(by / ly * ny), 0, ny - 1);
     cell_of[p] = cy * nx + cx;
+    cell_x[p] = static_cast<int32_t>(cx);
+    cell_y[p] = static_cast<int32_t>(cy);
     ++start[cell_of[p] + 1];
   }
   for (int64_t c = 0; c < nx * ny; ++c) start[c + 1] += start[c];
@@ -984,34 +989,44 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
     return lobes && (i - n_disks) / 2 == (j - n_disks) / 2;  // one dumbbell
   };
 
-  // the pairs of rows [i_begin, i_end), in order, each handed to emit(i, j)
+  // the pairs of rows [i_begin, i_end), in order, each handed to emit(i, j); the neighbour
+  // cells in the order y offset, then x offset (wrapped without integer divisions, which
+  // were most of the search's time), each once
+  const bool repeats = nx < 3 || (periodic_y && ny < 3);  // offsets may repeat cells
   auto find = [&](int64_t i_begin, int64_t i_end, auto&& emit) {
     int64_t neighbors[9];
     for (int64_t i = i_begin; i < i_end; ++i) {
-      const int64_t cx = cell_of[i] % nx, cy = cell_of[i] / nx;
+      const int64_t cx = cell_x[i], cy = cell_y[i];
       int64_t n_cells = 0;
       for (int64_t oy = -1; oy <= 1; ++oy) {
         int64_t yy = cy + oy;
         if (periodic_y) {
-          yy = (yy + ny) % ny;
+          yy = yy < 0 ? yy + ny : (yy >= ny ? yy - ny : yy);
         } else if (yy < 0 || yy >= ny) {
           continue;
         }
         for (int64_t ox = -1; ox <= 1; ++ox) {
-          const int64_t c = yy * nx + (cx + ox + nx) % nx;
-          bool seen = false;  // with fewer than 3 cells a side, offsets repeat cells
-          for (int64_t m = 0; m < n_cells; ++m) seen |= neighbors[m] == c;
+          const int64_t xx = cx + ox;
+          const int64_t c = yy * nx + (xx < 0 ? xx + nx : (xx >= nx ? xx - nx : xx));
+          bool seen = false;
+          for (int64_t m = 0; repeats && m < n_cells; ++m) seen |= neighbors[m] == c;
           if (!seen) neighbors[n_cells++] = c;
         }
       }
       for (int64_t m = 0; m < n_cells; ++m) {
+        // a cell's members are in ascending order: its partners j < i are a prefix
         for (int64_t q = start[neighbors[m]]; q < start[neighbors[m] + 1]; ++q) {
           const int64_t j = members[q];
-          if (j >= i || excluded(i, j)) continue;
+          if (j >= i) break;
+          if (excluded(i, j)) continue;
           double dx = x[2 * i] - x[2 * j];
           double dy = x[2 * i + 1] - x[2 * j + 1];
-          dx = dx - lx * std::nearbyint(dx / lx);
-          if (periodic_y) dy = dy - ly * std::nearbyint(dy / ly);
+          // the image, as neighbors.minimum_image rounds it; below a quarter of the box its
+          // quotient rounds to 0 (the same dx, without the division: most of the search's
+          // time when every candidate paid it)
+          dx = dx - lx * (std::fabs(dx) < quarter_lx ? 0.0 : std::nearbyint(dx / lx));
+          if (periodic_y)
+            dy = dy - ly * (std::fabs(dy) < quarter_ly ? 0.0 : std::nearbyint(dy / ly));
           const double reach = r[i] + r[j] + skin;
           if (dx * dx + dy * dy < reach * reach) emit(i, j);
         }
@@ -1029,10 +1044,16 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
       ++found;
     });
   } else {  // rows in pieces, each piece's pairs in its own list, concatenated in order
+    // row i has about i partners j < i among its candidates, so piece p starts at row
+    // n sqrt(p / pieces): about equal work each (equal row counts left the first piece,
+    // the disks', with a fraction of the pairs)
+    auto first_row = [&](int64_t p) {
+      return p >= pieces ? n : static_cast<int64_t>(n * std::sqrt(double(p) / double(pieces)));
+    };
     std::vector<std::vector<int32_t>> lists(pieces);
     run_pieces(pool, pieces, [&](int64_t p) {
       std::vector<int32_t>& own = lists[p];
-      find(row_begin(n, pieces, p), row_begin(n, pieces, p + 1), [&](int64_t i, int64_t j) {
+      find(first_row(p), first_row(p + 1), [&](int64_t i, int64_t j) {
         own.push_back(static_cast<int32_t>(i));
         own.push_back(static_cast<int32_t>(j));
       });
@@ -1074,7 +1095,66 @@ ffi::Error HalfListImpl(ffi::ThreadPool pool,
   return ffi::Error::Success();
 }
 
+// ---------------------------------------------------------------------------------------
+// Where each pair of a rebuilt list was in the old one (`JaxgranSpringSlots`, for
+// neighbors.carry_springs, which then moves the springs with a gather): for each new slot k
+// holding a pair (i, j), the old slot holding the same pair, -1 where none does (or k holds
+// no pair: empty slots hold N). The old slots are bucketed by i (a counting sort, stable), so
+// each new pair is looked up among the few old pairs of its row: O(K + N), no sort of keys.
+// A pair listed twice in the old list (never, in a list of distinct pairs) resolves to its
+// lowest slot, as the sorted search of the JAX path does.
+void spring_slots_one(const int32_t* old_i, const int32_t* old_j, int64_t k_old,
+                      const int32_t* new_i, const int32_t* new_j, int64_t k_new, int64_t n,
+                      int32_t* slot) {
+  std::vector<int64_t> start(n + 2, 0), order(k_old);
+  auto row = [n](int32_t i) { return i < 0 || i >= n ? n : static_cast<int64_t>(i); };
+  for (int64_t k = 0; k < k_old; ++k) ++start[row(old_i[k]) + 1];
+  for (int64_t r = 0; r <= n; ++r) start[r + 1] += start[r];
+  {
+    std::vector<int64_t> fill(start.begin(), start.end() - 1);
+    for (int64_t k = 0; k < k_old; ++k) order[fill[row(old_i[k])]++] = k;
+  }
+  for (int64_t k = 0; k < k_new; ++k) {
+    const int32_t i = new_i[k], j = new_j[k];
+    slot[k] = -1;
+    if (row(i) == n || row(j) == n) continue;  // no pair in this slot
+    for (int64_t q = start[i]; q < start[i + 1]; ++q) {
+      if (old_j[order[q]] == j) {
+        slot[k] = static_cast<int32_t>(order[q]);
+        break;
+      }
+    }
+  }
+}
+
+ffi::Error SpringSlotsImpl(ffi::Buffer<ffi::S32> old_i,   // [K0]
+                           ffi::Buffer<ffi::S32> old_j,   // [K0]
+                           ffi::Buffer<ffi::S32> new_i,   // [K1]
+                           ffi::Buffer<ffi::S32> new_j,   // [K1]
+                           ffi::ResultBuffer<ffi::S32> slot,  // [K1], -1 where not found
+                           int64_t n) {
+  // one member, or a batch under jax.vmap (vmap_method="broadcast_all")
+  const int64_t k_old = old_i.dimensions().back(), k_new = new_i.dimensions().back();
+  const int64_t batch = k_new > 0 ? new_i.element_count() / k_new : 0;
+  for (int64_t b = 0; b < batch; ++b) {
+    spring_slots_one(old_i.typed_data() + b * k_old, old_j.typed_data() + b * k_old, k_old,
+                     new_i.typed_data() + b * k_new, new_j.typed_data() + b * k_new, k_new, n,
+                     slot->typed_data() + b * k_new);
+  }
+  return ffi::Error::Success();
+}
+
 }  // namespace
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(
+    JaxgranSpringSlots, SpringSlotsImpl,
+    ffi::Ffi::Bind()
+        .Arg<ffi::Buffer<ffi::S32>>()
+        .Arg<ffi::Buffer<ffi::S32>>()
+        .Arg<ffi::Buffer<ffi::S32>>()
+        .Arg<ffi::Buffer<ffi::S32>>()
+        .Ret<ffi::Buffer<ffi::S32>>()
+        .Attr<int64_t>("n"));
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(
     JaxgranGrainForces, GrainForcesImpl,
