@@ -17,7 +17,9 @@ One process measures one thread count (XLA sizes its pool once per process): run
   proportional to the positions): what the rest of the step costs; `step - jax_parts` is the
   kernel's share;
 - `kernel`: the pair forces alone, 100 calls in a scan; `vjp`: their vjp alone, 20 calls;
-- `rebuild`: the native half list alone (serial at every thread count);
+- `rebuild`: the lists rebuilt (`neighbors.rebuild`: the native half list, split over the
+  threads, and the pair constants); `rebuild, springs carried`: and the springs moved to
+  their new slots (`neighbors.carry_springs`), as `simulate` does at every rebuild;
 - `simulate`: particle-steps/s of a `--steps`-step `simulate` (rebuilds included; bare
   observables), after a 600-step warm-up, as `suite.py`'s "step" column, best of 2.
 
@@ -118,9 +120,13 @@ def programs(system, params, threads: int):
     def rebuild(state, lists):
         return nl.rebuild(lists, state, system, skin)
 
+    def rebuild_and_carry(state, lists):
+        new = nl.rebuild(lists, state, system, skin)
+        return new, nl.carry_springs(lists, new, state.springs)
+
     table = {"step": (steps, SCAN, {}), "jax_parts": (steps, SCAN, dict(stand_in=True)),
              "kernel": (kernel, SCAN, {}), "vjp": (vjp, SCAN // 5, {}),
-             "rebuild": (rebuild, 1, {}),
+             "rebuild": (rebuild, 1, {}), "rebuild, springs carried": (rebuild_and_carry, 1, {}),
              "step, JAX halves": (steps, SCAN, dict(jax_halves=True)),
              "jax_parts, JAX halves": (steps, SCAN, dict(stand_in=True, jax_halves=True))}
     if threads > 1:
@@ -184,7 +190,8 @@ def markdown(rows: list[dict]) -> str:
             single.setdefault(r["n_mobile"], r)
     out = ["| N (slots) | threads | simulate pps | efficiency | step us | kernel in the step "
            "us | JAX parts us | step, one-piece kernel us | kernel alone us (one piece) | "
-           "vjp alone us (one piece) | rebuild us |", "|" + "---|" * 11]
+           "vjp alone us (one piece) | rebuild us | rebuild, springs carried us |",
+           "|" + "---|" * 12]
     for r in rows:
         n, t, us = r["n_mobile"], r["threads"], r["us"]
         one = single.get(n)
@@ -205,7 +212,7 @@ def markdown(rows: list[dict]) -> str:
         out.append(f"| {n} ({r['slots']}) | {threads} | {r['simulate_pps']:.3g} | {eff} | "
                    f"{cell('step')} | {us['step'][0] - us['jax_parts'][0]:.0f} | "
                    f"{cell('jax_parts')} | {cell('step, one piece')} | {pair('kernel')} | "
-                   f"{pair('vjp')} | {cell('rebuild')} |")
+                   f"{pair('vjp')} | {cell('rebuild')} | {cell('rebuild, springs carried')} |")
     return "\n".join(out)
 
 
