@@ -74,7 +74,6 @@ class ContactLists:
         return self.pair_i.shape[0]
 
 
-
 def minimum_image(dx, dy, system: System):
     """Minimum-image displacement: x always periodic (length `lx`), y only for `periodic_y`."""
     dx = dx - system.lx * jnp.round(dx / system.lx)
