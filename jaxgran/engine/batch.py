@@ -188,11 +188,11 @@ def _place(tree, devices):
 # lists for a batch
 
 
-def _prepare(states, systems, skin, lists=None, reallocate=False):
+def _prepare(states, systems, skin, lists=None):
     """Lists for every member at its positions, one set of capacities, springs carried from
-    `lists` (zero without them). `reallocate`: size new capacities (e.g. for a wider skin)
-    instead of keeping those of `lists`; lists whose cutoff is too short for `skin` are
-    reallocated too.
+    `lists` (zero without them). Lists whose cutoff is too short for `skin` (a wider skin)
+    are allocated anew, keeping their capacities where the pairs fit them; an overflow grows
+    them.
 
     Every member's lists get jax-md's cutoff of the largest grain over all members
     (`nl.grain_cutoff` of the stacked systems): the template is allocated on one member, and
@@ -202,7 +202,7 @@ def _prepare(states, systems, skin, lists=None, reallocate=False):
     """
     size = states.step.shape[0]
     cutoff = nl.grain_cutoff(systems, skin)
-    if lists is None or reallocate or not nl.serves(lists, systems, skin):
+    if lists is None or not nl.serves(lists, systems, skin):
         # capacities kept where the first member's counts fit them (the same shapes: no new
         # compilation of the chunk); a member that does not fit overflows below
         template = _broadcast(nl.allocate(_first(states), _first(systems), skin,
@@ -331,9 +331,9 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
         # it (`simulate` tests the squared value it gets; they may differ in the last bit)
         if policy.outran(moved * moved):
             # some member may have missed a contact: redo the chunk for all, on fresh lists
-            s_lists, s_states = _prepare(saved, s_systems, policy.skin, s_lists)
-            next_try = policy.redo()
-            if next_try is Next.GIVE_UP:
+            # for the skin the policy now asks for (lists that do not serve a wider one are
+            # allocated anew by `_prepare`)
+            if policy.redo() is Next.GIVE_UP:
                 # every member still running stops here with what it measured (as `simulate`
                 # keeps its samples in the SimulationError): the state before the chunk
                 message = outrun_message(policy.skin, sample_every, moved)
@@ -342,10 +342,7 @@ def simulate_batch(states: State, systems: System, params: ContactParams, dt: fl
                     results[k].error = message
                     results[k].wall_time_s = time.perf_counter() - t0
                 break
-            if next_try is Next.WIDER:
-                # widen the skin, as `simulate` does (s_states holds saved's springs,
-                # moved into the slots of s_lists)
-                s_lists, s_states = _prepare(s_states, s_systems, policy.skin, s_lists, True)
+            s_lists, s_states = _prepare(saved, s_systems, policy.skin, s_lists)
             continue
         finite = np.asarray(_all_finite(new_states.particles.position))
         s_states = new_states

@@ -110,7 +110,9 @@ def prepare(state: State, system: System, skin: float, lists=None):
         new = nl.allocate(state, system, skin)
         new_state = replace(state, springs=nl.empty_springs(new))
     elif not nl.serves(lists, system, skin):
-        new = nl.allocate(state, system, skin)
+        # the capacities kept where the wider skin's pairs fit them: the same shapes, no new
+        # compilation of the chunk
+        new = nl.allocate(state, system, skin, keep=lists)
         new_state = replace(state, springs=nl.carry_springs(lists, new, state.springs))
         reallocations = 1
     else:
@@ -199,19 +201,18 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
                                               capacity, sample_every, observe)
         moved = math.sqrt(float(moved_sq))
         if policy.outran(moved_sq):
-            # the lists may have missed a contact: redo the chunk on fresh lists
+            # the lists may have missed a contact: redo the chunk on fresh lists, for the
+            # skin the policy now asks for (lists that do not serve a wider one are
+            # allocated anew by `prepare`)
             info.redone_chunks += 1
+            if policy.redo() is Next.GIVE_UP:
+                raise SimulationError(
+                    outrun_message(policy.skin, sample_every, moved,
+                                   f" at step {int(saved_state.step)}"), _concat(pieces),
+                    saved_state)
             lists, state, realloc = prepare(saved_state, system, policy.skin, saved_lists)
             info.reallocations += realloc
             info.rebuilds += 1
-            next_try = policy.redo()
-            if next_try is Next.GIVE_UP:
-                raise SimulationError(
-                    outrun_message(policy.skin, sample_every, moved,
-                                   f" at step {int(state.step)}"), _concat(pieces), state)
-            if next_try is Next.WIDER:
-                lists, state, realloc = _widen(saved_state, saved_lists, system, policy.skin)
-                info.reallocations += realloc
             continue
         if not bool(jnp.all(jnp.isfinite(new_state.particles.position))):
             bad = np.flatnonzero(~np.isfinite(np.asarray(new_state.particles.position)).all(1))
@@ -234,21 +235,6 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
     jax.block_until_ready(state)
     info.wall_time_s = time.perf_counter() - t0
     return state, lists, _concat(pieces), info
-
-
-def _widen(saved_state, saved_lists, system, skin):
-    """Lists newly allocated for a wider `skin` at the chunk's saved start, the springs
-    carried from the lists they were valid in.
-
-    **Returns:** `(lists, state, reallocations)`, the allocation counted.
-    """
-    # the capacities kept where the wider skin's pairs fit them: the same shapes, no new
-    # compilation of the chunk
-    wider = nl.allocate(saved_state, system, skin, keep=saved_lists)
-    state = replace(saved_state, springs=nl.carry_springs(saved_lists, wider,
-                                                          saved_state.springs))
-    lists, state, realloc = prepare(state, system, skin, wider)
-    return lists, state, 1 + realloc
 
 
 def _concat(pieces):
