@@ -4,13 +4,15 @@ LAMMPS (1 and 2 processes) on the same data.
 
     python benchmarks/suite.py [--sizes 2000 8000 32000 188000] [--batches 1 2 4 8]
         [--batch-n 2000] [--steps 2000] [--no-lammps] [--lammps-max-n 200000]
+        [--data 188000=paper.data]
 
 For each size, in a fresh worker process (so that the peak RSS is that size's):
 
 - the configuration: the dense packing of bench_engine.py (phi = 0.8, half dumbbells,
   `benchmarks/data/dense_<N>_phi0.8.data`) where it is cached or quick to grow (N <= 8 000),
   otherwise `bench_engine.atoms_for`'s lattice (phi ~ 0.73, also half dumbbells; a dense
-  188 000 would take hours to grow on this CPU);
+  188 000 would take hours to grow on this CPU), or the data file `--data N=FILE` names for
+  that size (for example a paper-size packing of `jaxgran pack`);
 - **step**: `simulate` with the bare observables (drag, N_c), after a warm-up that compiles
   the chunk and the rebuild, `--steps` steps (rebuilds included; a timed call in which the
   lists grew, which recompiles, is timed again from where it ended, up to twice, and the
@@ -52,8 +54,16 @@ WARMUP = 600  # compiles the chunk and the rebuild between chunks (bench_engine'
 DENSE_GROW_MAX = 8000
 
 
-def configuration(n_target: int):
-    """`(source, atoms, h, kind)`: a dense packing if cached (or small), else the lattice."""
+def configuration(n_target: int, files: dict | None = None):
+    """`(source, atoms, h, kind)`: the file `files` names for the size, a dense packing if
+    cached (or small), else the lattice."""
+    import jaxgran
+
+    if n_target in (files or {}):
+        path = os.path.abspath(files[n_target])
+        atoms = jaxgran.read_data(path)
+        t = atoms.types
+        return path, atoms, float(max(atoms.position[t == 4, 1])), f"file {os.path.basename(path)}"
     path = os.path.join(HERE, "data", f"dense_{n_target}_phi0.8.data")
     if os.path.exists(path) or n_target <= DENSE_GROW_MAX:
         path, atoms, h = be.load_or_make_dense(n_target)
@@ -205,6 +215,8 @@ def main(argv=None):
                     help="cores jaxgran may use (JAXGRAN_CPU_THREADS), one worker each")
     ap.add_argument("--no-lammps", action="store_true")
     ap.add_argument("--lammps-max-n", type=int, default=200000)
+    ap.add_argument("--data", nargs="*", default=[], metavar="N=FILE",
+                    help="use this LAMMPS data file for size N")
     ap.add_argument("--out", default=None)
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -214,9 +226,13 @@ def main(argv=None):
         print("RESULT " + json.dumps(worker(a.worker, a.steps)), flush=True)
         return
 
+    try:
+        files = {int(k): v for k, v in (item.split("=", 1) for item in a.data)}
+    except ValueError:
+        ap.error("--data takes N=FILE items")
     rows, lammps_version = [], None
     for n_target in a.sizes:
-        source, atoms, h, kind = configuration(n_target)
+        source, atoms, h, kind = configuration(n_target, files)
         n = be.n_mobile_of(atoms)
         row = dict(n_target=n_target, n_mobile=n, configuration=kind, h=h,
                    phi=be.area_fraction(atoms, h), lammps={})

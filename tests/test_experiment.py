@@ -80,8 +80,8 @@ def test_nan_stops_the_run_with_where_and_why(packing_file, tmp_path, monkeypatc
 
     real = experiment.prepare_run
 
-    def poisoned(config, progress=None):
-        atoms, system, state, layout, params, source, warning = real(config, progress)
+    def poisoned(config, progress=None, row_order="spatial"):
+        atoms, system, state, layout, params, source, warning = real(config, progress, row_order)
         p = state.particles
         p = replace(p, velocity=p.velocity.at[0, 0].set(np.nan))
         return atoms, system, replace(state, particles=p), layout, params, source, warning
@@ -201,6 +201,38 @@ def test_resume_cuts_each_file_back_to_the_checkpoint(packing_file, tmp_path, mo
     assert resumed["drag_mean"] == whole["drag_mean"]
     for name, content in reference.items():
         assert (folder / name).read_bytes() == content, name
+
+
+def test_a_checkpoint_in_file_order_resumes_in_that_order(packing_file, tmp_path, monkeypatch):
+    """A checkpoint written before the spatial row order (rows in the atoms' id order, no
+    `row_order` in its bookkeeping) resumes with its system built in that order, to the same
+    timeseries as the uninterrupted run (with the default order `load_checkpoint` would refuse
+    it: its rows would be other atoms')."""
+    import shutil
+
+    from jaxgran.io import systems
+
+    config = small_config(packing_file, "run.steps=2000", "run.checkpoint_every=1000")
+    kept = tmp_path / "first_checkpoint.npz"
+    original = experiment.save_checkpoint
+
+    def as_before(folder, state, lists, info, **kwargs):
+        original(folder, state, lists, {k: v for k, v in info.items() if k != "row_order"},
+                 **kwargs)
+        if not kept.exists():
+            shutil.copy(folder / "checkpoint.npz", kept)
+
+    monkeypatch.setattr(experiment, "save_checkpoint", as_before)
+    monkeypatch.setattr(experiment, "from_atoms", lambda *args, **kwargs: systems.from_atoms(
+        *args, **dict(kwargs, row_order="file")))
+    folder = tmp_path / "run"
+    experiment.run(config, folder, quiet=True)
+    reference = (folder / "timeseries.csv").read_bytes()
+    monkeypatch.undo()
+    shutil.copy(kept, folder / "checkpoint.npz")
+    (folder / "summary.json").unlink()
+    experiment.resume(folder, quiet=True)
+    assert (folder / "timeseries.csv").read_bytes() == reference
 
 
 def _checkpointed(packing_file, folder):

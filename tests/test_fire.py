@@ -138,14 +138,14 @@ def test_a_fire_relaxation_stops_at_rest_and_in_force_balance():
 
 def test_a_fire_relaxation_killed_part_way_resumes_to_the_same_packing(tmp_path):
     plain, plain_report = relaxed()
-    assert plain_report["relax_steps"] > 600  # the kill below happens in the relaxation
+    assert plain_report["relax_steps"] > 200  # the kill below happens in the relaxation
     folder = tmp_path / "partial"
 
     class Killed(Exception):
         pass
 
     def kill(text):
-        if text.startswith("relaxation: 600 steps"):
+        if text.startswith("relaxation: 200 steps"):
             raise Killed
 
     protocol = Protocol(relax="fire", **FAST)

@@ -80,7 +80,7 @@ def hand_made(grazing=1e-12):
     ]
     rows += [(wall, 100 + k, -0.1 + 0.01 * k, -0.045) for k in range(20)]
     atoms = _atoms(rows, box=(-0.1, 0.1, -0.05, 0.05))
-    system, state, _ = jg.from_atoms(atoms)
+    system, state, _ = jg.from_atoms(atoms, row_order="file")  # rows addressed by number
     p = state.particles
     # the exact edges need exact differences: x_i - x_j = 0.01 = r_i + r_j, and one ulp less
     position = p.position.at[9].set(jnp.array([0.01, 0.015])).at[8].set(

@@ -363,7 +363,7 @@ def test_a_packing_made_in_lammps_loads_and_runs_as_in_lammps(tmp_path):
     assert (system.n_disks, system.n_bodies, system.n_walls) == (2, 2, 20)
     # the lobes paired by their molecule id: rows n_disks + 2b, n_disks + 2b + 1
     lobes = layout.atom_ids[system.n_disks:system.n_disks + 4].tolist()
-    assert lobes == [23, 24, 26, 27]
+    assert sorted([lobes[0:2], lobes[2:4]]) == [[23, 24], [26, 27]]
 
     params = jg.ContactParams(mu=0.5)
     model = LammpsModel(kn=params.kn, kt=params.kt, gamma_n=params.gamma_n,

@@ -29,8 +29,8 @@ from ..core import neighbors as nl
 from ..core.state import State, System, replace
 from . import atomic
 
-__all__ = ["COLUMNS", "RunError", "append_timeseries", "columns", "json_text",
-           "load_checkpoint", "load_samples", "read_timeseries", "save_checkpoint",
+__all__ = ["COLUMNS", "RunError", "append_timeseries", "checkpoint_info", "columns",
+           "json_text", "load_checkpoint", "load_samples", "read_timeseries", "save_checkpoint",
            "save_samples", "write_timeseries"]
 
 COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
@@ -133,17 +133,40 @@ def save_checkpoint(folder: Path, state: State, lists, info: dict,
     atomic.save_npz(folder / "checkpoint.npz", arrays)
 
 
-def load_checkpoint(folder: Path, template: State, system: System):
+def checkpoint_info(folder: Path) -> dict | None:
+    """The bookkeeping of `folder`'s `checkpoint.npz` (None if there is none or it cannot be
+    read), without its arrays: to build the system the way the checkpoint's was built.
+    `info["row_order"]` is always there (`"file"` for checkpoints of versions before it)."""
+    try:
+        with np.load(Path(folder) / "checkpoint.npz") as data:
+            info = json.loads(str(data["info"]))
+    except (OSError, ValueError, KeyError):
+        return None
+    info.setdefault("row_order", "file")
+    return info
+
+
+def load_checkpoint(folder: Path, template: State, system: System,
+                    row_order: str | None = None):
     """The state and lists saved by `save_checkpoint`, exactly.
 
     The lists' structure (jax-md's functions) comes from a fresh allocation at the saved state
     with the saved skin; its static sizes and every array are then those saved.
+
+    **Arguments:** `row_order`, when given, the row order of `system` (`systems.Layout`); a
+    checkpoint whose `info["row_order"]` differs (`"file"` when it has none) is refused, since
+    its rows would be other atoms' (build the system with `checkpoint_info`'s order).
 
     **Returns:** `(state, lists, info)`; `info["extra"]` holds the `extra` arrays.
     **Raises:** `RunError` if the checkpoint does not belong to this system.
     """
     with np.load(folder / "checkpoint.npz") as data:
         info = json.loads(str(data["info"]))
+        saved_order = info.setdefault("row_order", "file")
+        if row_order is not None and saved_order != row_order:
+            raise RunError(f"{folder}/checkpoint.npz holds its rows in {saved_order!r} order, "
+                           f"this system in {row_order!r}: build it with row_order="
+                           f"{saved_order!r}")
         info["extra"] = {k[6:]: np.array(data[k]) for k in data.files if k.startswith("extra_")}
         state_def = jax.tree_util.tree_structure(template)
         # leaves by their paths (`_named_leaves`); checkpoints of earlier versions by position

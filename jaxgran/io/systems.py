@@ -16,13 +16,21 @@ from ..process.precision import require_x64
 
 WALL_DIAMETER = 0.01
 
+#: How `from_atoms` orders the engine's rows within the disks and within the dumbbells:
+#: `"spatial"` along a Z-order (Morton) curve over cells two grains wide, `"file"` in the
+#: atoms' id order (every version before issue 19's spatial order). Results do not depend on
+#: it beyond rounding (the force sums run in another order); speed does, from about 10^5 rows
+#: on (docs/model.md, "Row order").
+ROW_ORDERS = ("spatial", "file")
+
 
 @dataclasses.dataclass(frozen=True)
 class Layout:
     """Host-side map between LAMMPS atoms and the engine's rows.
 
     `atom_ids[k]` is the LAMMPS id of particle row `k` (disks, lobes in body order, walls);
-    `intruder_id` the intruder's id (or -1).
+    `intruder_id` the intruder's id (or -1); `row_order` how the rows were ordered
+    (`ROW_ORDERS`).
     """
 
     atom_ids: np.ndarray
@@ -30,11 +38,43 @@ class Layout:
     n_disks: int
     n_bodies: int
     n_walls: int
+    row_order: str = "file"
+
+
+def _spread_bits(v: np.ndarray) -> np.ndarray:
+    """The bits of `v` (`[M]`, below 2^21) moved to the even bit positions of a uint64."""
+    v = v.astype(np.uint64) & np.uint64(0x1FFFFF)
+    for shift, mask in ((16, 0x0000FFFF0000FFFF), (8, 0x00FF00FF00FF00FF),
+                        (4, 0x0F0F0F0F0F0F0F0F), (2, 0x3333333333333333),
+                        (1, 0x5555555555555555)):
+        v = (v | (v << np.uint64(shift))) & np.uint64(mask)
+    return v
+
+
+def spatial_order(xy: np.ndarray, x_low: float, lx: float, cell: float) -> np.ndarray:
+    """The permutation that puts points along a Z-order curve over square cells.
+
+    Rows whose grains touch then sit close together in memory, so a step's gathers of
+    neighbours' positions hit the caches (without it, a packing's insertion order scatters
+    them over the whole array). Ties within a cell keep the given order.
+
+    **Arguments:** `xy` `[M, 2]` positions (x wrapped into `[x_low, x_low + lx)` here), `cell`
+    the cells' side (m).
+
+    **Returns:** `[M]` int indices into `xy`.
+    """
+    if len(xy) < 2:
+        return np.arange(len(xy))
+    x = np.mod(xy[:, 0] - x_low, lx)
+    y = xy[:, 1] - np.min(xy[:, 1])
+    cell = max(cell, float(max(lx, np.max(y))) / (1 << 21))  # every index fits 21 bits
+    key = _spread_bits(np.floor(x / cell)) | (_spread_bits(np.floor(y / cell)) << np.uint64(1))
+    return np.argsort(key, kind="stable")
 
 
 def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
                inertia: str = rigid.INERTIA, intruder_velocity: float = 0.0,
-               periodic_y: bool = False):
+               periodic_y: bool = False, row_order: str = "spatial"):
     """The system, initial state and layout described by a set of atoms.
 
     **Arguments:**
@@ -43,6 +83,9 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
     - `inertia`: `"disk"` (1/2 m r^2) or `"sphere"` (2/5 m r^2, as LAMMPS's defaults).
     - `intruder_velocity`: `V` (m/s) along +x.
     - `periodic_y`: wrap y too (test boxes without walls).
+    - `row_order`: `"spatial"` (disks, and dumbbells by their centres, along a Z-order curve
+      over cells two grains wide)
+      or `"file"` (id order): see `ROW_ORDERS`. `layout.atom_ids` maps rows to atoms either way.
 
     **Returns:** `(system, state, layout)`. The state's forces and springs are zero: the first
     call of `simulation.simulate` evaluates the initial forces. **Raises:** `PrecisionError`
@@ -51,6 +94,8 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
     require_x64("from_atoms")
     if inertia not in rigid.INERTIA_PREFACTOR:
         raise ValueError(f"grains.inertia must be 'disk' or 'sphere', got {inertia!r}")
+    if row_order not in ROW_ORDERS:
+        raise ValueError(f"row_order must be one of {ROW_ORDERS}, got {row_order!r}")
     prefactor = rigid.INERTIA_PREFACTOR[inertia]
     types = np.asarray(atoms.types)
     lx = float(atoms.box[1] - atoms.box[0])
@@ -79,6 +124,13 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
         position_all[lobes[:, 1], 0] += shift
         if periodic_y:
             position_all[lobes[:, 1], 1] += -height * np.round(d[:, 1] / height)
+    if row_order == "spatial":
+        # cells two of the largest grains wide (not the intruder's or the walls' size)
+        grains = np.concatenate([disks, lobes.reshape(-1)])
+        cell = 2.0 * float(np.max(np.asarray(atoms.diameter)[grains], initial=0.0)) or 1.0
+        disks = disks[spatial_order(position_all[disks], atoms.box[0], lx, cell)]
+        centres = 0.5 * (position_all[lobes[:, 0]] + position_all[lobes[:, 1]])
+        lobes = lobes[spatial_order(centres, atoms.box[0], lx, cell)]
 
     com, orientation, v_body, w_body, offset, body_mass, body_inertia = rigid.bodies_from_lobes(
         position_all[lobes], velocity_all[lobes], omega_all[lobes], mass_all[lobes],
@@ -161,7 +213,7 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
     layout = Layout(
         atom_ids=np.asarray(atoms.ids)[rows],
         intruder_id=int(atoms.ids[intruders[0]]) if has_intruder else -1,
-        n_disks=n_disks, n_bodies=n_bodies, n_walls=n_walls,
+        n_disks=n_disks, n_bodies=n_bodies, n_walls=n_walls, row_order=row_order,
     )
     return system, state, layout
 

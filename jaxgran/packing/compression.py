@@ -64,7 +64,7 @@ from ..core.neighbors import max_displacement_sq
 from ..engine.chunks import ChunkPolicy, Next
 from ..engine.simulation import default_skin, evaluate, prepare, simulate
 from ..core.state import State, System, kinetic_energy, replace
-from ..io.run_folder import RunError, load_checkpoint, save_checkpoint
+from ..io.run_folder import RunError, checkpoint_info, load_checkpoint, save_checkpoint
 from ..io.systems import WALL_DIAMETER, from_atoms, to_atoms
 
 #: the paper's relaxation threshold, 1e-9 J for 188 000 grains, per grain
@@ -243,13 +243,14 @@ def _fingerprint(atoms: AtomData, h: float, protocol: Protocol, params: ContactP
     return digest.hexdigest()
 
 
-def _resume(folder: Path | None, fingerprint: str, template: State, system: System):
+def _resume(folder: Path | None, fingerprint: str, template: State, system: System,
+            row_order: str):
     """`(state, lists, bookkeeping)` of a compression checkpoint in `folder`, or None when
     there is none of this compression (or it cannot be read: the compression starts over)."""
     if folder is None or not (folder / "checkpoint.npz").exists():
         return None
     try:
-        state, lists, info = load_checkpoint(folder, template, system)
+        state, lists, info = load_checkpoint(folder, template, system, row_order)
     except (RunError, OSError, ValueError, KeyError):
         return None
     return (state, lists, info) if info.get("fingerprint") == fingerprint else None
@@ -298,8 +299,16 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     h0 = float(atoms.box[3]) - w
     if not h < h0:
         raise ValueError(f"system.h ({h} m) must be below the loose packing's walls ({h0} m)")
-    system, state, layout = from_atoms(atoms, areal_density, inertia, intruder_velocity=0.0)
     params = dataclasses.replace(contact, mu=protocol.mu, viscous=protocol.viscous)
+    folder = None if checkpoint is None else Path(checkpoint)
+    fingerprint = _fingerprint(atoms, h, protocol, params, areal_density, inertia)
+    # rows in a checkpoint's order if it is one of this compression (versions before the
+    # spatial order wrote theirs in file order), else along the Z curve (systems.ROW_ORDERS)
+    saved = None if folder is None else checkpoint_info(folder)
+    row_order = (saved["row_order"] if saved and saved.get("fingerprint") == fingerprint
+                 else "spatial")
+    system, state, layout = from_atoms(atoms, areal_density, inertia, intruder_velocity=0.0,
+                                       row_order=row_order)
     dt, n_grains = protocol.dt, system.n_grains
     half_gap, target = h0 - 0.5 * w, h - 0.5 * w
     lists, rebuilds, steps, stage = None, 0, 0, 0
@@ -355,10 +364,8 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     policy = ChunkPolicy(protocol.stage_steps, skin, max_skin=skin, rebuild_every_chunk=True)
     per_step = math.exp(-protocol.strain_rate * dt)
 
-    folder = None if checkpoint is None else Path(checkpoint)
-    fingerprint = _fingerprint(atoms, h, protocol, params, areal_density, inertia)
     phase, first, compression_steps, earlier_s = "compress", True, None, 0.0
-    resumed = _resume(folder, fingerprint, state, system)
+    resumed = _resume(folder, fingerprint, state, system, layout.row_order)
     if resumed is not None:
         state, lists, book = resumed
         half_gap, steps, stage = book["half_gap"], book["steps"], book["stage"]
@@ -378,8 +385,8 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
         folder.mkdir(parents=True, exist_ok=True)
         save_checkpoint(folder, state, lists, dict(
             fingerprint=fingerprint, steps_done=int(state.step), skin=skin,
-            n_grains=n_grains, half_gap=half_gap, steps=steps, stage=stage,
-            rebuilds=rebuilds, stuck=stuck, phase=phase_now, first=first,
+            n_grains=n_grains, row_order=layout.row_order, half_gap=half_gap, steps=steps,
+            stage=stage, rebuilds=rebuilds, stuck=stuck, phase=phase_now, first=first,
             compression_steps=compression_steps, overlap=overlap, energy=energy,
             policy=dataclasses.asdict(policy),
             wall_time_s=earlier_s + time.perf_counter() - t0,

@@ -55,9 +55,9 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic
-from ..io.run_folder import (COLUMNS, RunError, append_timeseries, load_checkpoint,  # noqa: F401
-                             load_samples, read_timeseries, save_checkpoint, save_samples,
-                             write_timeseries)
+from ..io.run_folder import (COLUMNS, RunError, append_timeseries, checkpoint_info,  # noqa: F401
+                             load_checkpoint, load_samples, read_timeseries, save_checkpoint,
+                             save_samples, write_timeseries)
 from ..io.run_folder import columns as _columns
 from ..io.run_folder import json_text as _json
 from . import config as cfg
@@ -418,14 +418,15 @@ def _concat(a: dict, b: dict) -> dict:
     return {k: np.concatenate([a[k], np.asarray(b[k])]) for k in a if k in b}
 
 
-def prepare_run(config: dict, progress=None):
+def prepare_run(config: dict, progress=None, row_order: str = "spatial"):
     """Atoms, system, initial state, layout and contact parameters of a config, and the
-    time-step check (before anything compiles)."""
+    time-step check (before anything compiles). `row_order` as in `systems.from_atoms`."""
     check_config(config)
     atoms, source = initial_atoms(config, progress)
     v = velocity_of(config)
     system, state, layout = from_atoms(atoms, config["grains"]["areal_density"],
-                                       config["grains"]["inertia"], intruder_velocity=v)
+                                       config["grains"]["inertia"], intruder_velocity=v,
+                                       row_order=row_order)
     params = contact_params(config)
     warning = check_time_step(system, params, RunSettings.from_config(config).dt, v)
     if config["packing"]["file"]:
@@ -465,10 +466,13 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     folder = Path(out_dir or config["output"]["dir"])
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     resuming = _resume and (folder / "checkpoint.npz").exists()
+    row_order = "spatial"
     if resuming:
-        # the packing the run started from, not a new one
+        # the packing the run started from, not a new one, in the checkpoint's row order
         config = dict(config, packing=dict(config["packing"], file=str(folder / "packing.data")))
-    atoms, system, state, layout, params, source, warning = prepare_run(config, say)
+        row_order = (checkpoint_info(folder) or {}).get("row_order", "file")
+    atoms, system, state, layout, params, source, warning = prepare_run(config, say,
+                                                                        row_order=row_order)
     folder.mkdir(parents=True, exist_ok=True)  # after the inputs passed their checks
     if warning:
         say(warning)
@@ -483,7 +487,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     fields = None if fields_spec is None else analysis_mod.FieldAverage(fields_spec)
     samples, done, wall, skin, lists = {}, 0, 0.0, None, None
     if resuming:
-        state, lists, info = load_checkpoint(folder, state, system)
+        state, lists, info = load_checkpoint(folder, state, system, layout.row_order)
         done, wall, skin = info["steps_done"], info["wall_time_s"], info["skin"]
         source = info["source"]
         samples = _until(read_timeseries(folder / "timeseries.csv"), done)
@@ -564,6 +568,7 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
                 save_checkpoint(folder, state, lists,
                                 dict(steps_done=done, wall_time_s=wall, skin=skin,
                                      n_grains=n_grains, source=source,
+                                     row_order=layout.row_order,
                                      config=config_fingerprint(config)),
                                 extra=fields.arrays() if fields is not None else None)
     except RunError as err:
