@@ -66,3 +66,21 @@ def test_bad_requests_fail_before_any_work(kwargs, key):
     args.update(kwargs)
     with pytest.raises(ValueError, match=key.replace(".", r"\.")):
         random_insertion(**args)
+
+
+@pytest.mark.parametrize("lx", [1.0, 0.07, 0.05, 0.02])  # 33, 2 and 1 cells across x
+def test_close_pairs_holds_every_close_pair_once(lx):
+    """The cell search of `overlap_pairs` against all pairs by brute force, x periodic, in
+    boxes down to one cell across (where neighbouring cells wrap onto each other)."""
+    from jaxgran.packing import close_pairs
+
+    rng = np.random.default_rng(4)
+    xy = np.column_stack([rng.uniform(0, lx, 400), rng.uniform(-0.3, 0.5, 400)])
+    a, b = close_pairs(xy, lx, 0.03)
+    found = [tuple(sorted(q)) for q in zip(a.tolist(), b.tolist(), strict=True)]
+    assert len(found) == len(set(found)) and all(i != j for i, j in found)
+    d = xy[:, None, :] - xy[None, :, :]
+    d[..., 0] -= lx * np.round(d[..., 0] / lx)
+    close = np.triu(np.hypot(d[..., 0], d[..., 1]) < 0.03, 1)
+    want = set(zip(*(k.tolist() for k in np.nonzero(close)), strict=True))
+    assert want and want <= set(found)

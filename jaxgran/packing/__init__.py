@@ -265,25 +265,17 @@ def overlap_pairs(atoms: AtomData):
 
     **Returns:** `(i, j, rel)`: row indices of the two atoms and `xi / min(r_i, r_j)`.
     """
-    from scipy.spatial import cKDTree
-
     t = np.asarray(atoms.types)
     p = np.asarray(atoms.position, dtype=np.float64).copy()
     r = 0.5 * np.asarray(atoms.diameter, dtype=np.float64)
-    xlo, xhi, ylo, yhi = atoms.box
+    xlo, xhi = atoms.box[0], atoms.box[1]
     lx = xhi - xlo
     p[:, 0] = np.mod(p[:, 0] - xlo, lx)
-    p[:, 1] -= min(ylo, p[:, 1].min()) - 1.0
-    span = p[:, 1].max() + 1.0
-    tree = cKDTree(p, boxsize=(lx, 4 * span))  # y never wraps: the box is 4x taller
-    small = t != TYPE_INTRUDER
-    pairs = tree.query_pairs(2 * r[small].max(), output_type="ndarray")
-    big = np.flatnonzero(~small)
-    if len(big):
-        near = tree.query_ball_point(p[big[0]], r[big[0]] + r[small].max())
-        pairs = np.vstack([pairs, np.array([[big[0], j] for j in near if j != big[0]],
-                                           dtype=np.int64).reshape(-1, 2)])
-    i, j = pairs[:, 0], pairs[:, 1]
+    small = np.flatnonzero(t != TYPE_INTRUDER)
+    pairs = [tuple(small[q] for q in close_pairs(p[small], lx, 2 * r[small].max(initial=0.0)))]
+    for big in np.flatnonzero(t == TYPE_INTRUDER):  # its own reach: no cell of the grains' size
+        pairs.append((np.full(len(small), big), small))
+    i, j = (np.concatenate(side).astype(np.int64) for side in zip(*pairs, strict=True))
     d = p[i] - p[j]
     d[:, 0] -= lx * np.round(d[:, 0] / lx)
     xi = r[i] + r[j] - np.hypot(d[:, 0], d[:, 1])
@@ -294,6 +286,49 @@ def overlap_pairs(atoms: AtomData):
     keep = ~exempt & (xi > 0)
     i, j = i[keep], j[keep]
     return i, j, xi[keep] / np.minimum(r[i], r[j])
+
+
+def close_pairs(xy: np.ndarray, lx: float, cutoff: float):
+    """Every pair of points that may lie within `cutoff` of each other, x periodic with
+    period `lx` (y not), each pair once: the points binned into cells at least `cutoff`
+    wide, each cell paired with itself and four of its neighbours (numpy only: scipy's
+    k-d tree costs a third of a second to import at every run's start).
+
+    **Arguments:** `xy` `[M, 2]` positions, x in `[0, lx)`.
+
+    **Returns:** `(a, b)` `[P]` int indices into `xy`, `a != b`, a superset of the close pairs.
+    (A stencil of five cells is the usual cell list's half: each neighbouring pair of cells
+    once, as LAMMPS's half neighbor lists do.)
+    """
+    m = len(xy)
+    if m < 2 or not cutoff > 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    nx = max(1, int(lx // cutoff))
+    y = xy[:, 1] - xy[:, 1].min()
+    ny = int(y.max() // cutoff) + 1
+    ix = np.minimum((xy[:, 0] * (nx / lx)).astype(np.int64), nx - 1)
+    iy = (y // cutoff).astype(np.int64)
+    order = np.argsort(iy * nx + ix, kind="stable")
+    first = np.searchsorted((iy * nx + ix)[order], np.arange(nx * ny + 1))
+    found = []
+    for dx, dy in ((0, 0), (1, 0), (-1, 1), (0, 1), (1, 1)):
+        jx, jy = (ix + dx) % nx, iy + dy
+        inside = jy < ny
+        cell = np.where(inside, jy * nx + jx, 0)
+        count = np.where(inside, first[cell + 1] - first[cell], 0)
+        a = np.repeat(np.arange(m), count)
+        start = np.repeat(first[cell] - np.cumsum(count) + count, count)
+        b = order[start + np.arange(len(a))]
+        found.append((a, b))
+        if (dx, dy) == (0, 0):  # a cell meets itself: each pair in both orders
+            found[-1] = (a[a < b], b[a < b])
+    a, b = (np.concatenate(side) for side in zip(*found, strict=True))
+    if nx >= 3:  # the five cells are distinct: each pair was found once
+        return a, b
+    # with 1-2 cells across x the neighbours wrap onto each other: each pair once
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = np.unique(lo[lo != hi] * m + hi[lo != hi])
+    return key // m, key % m
 
 
 def insertion_height(lx: float, h: float, phi: float, insert_phi: float,
