@@ -2,11 +2,12 @@
 where its time goes: the kernel or the JAX parts (integration, rigid bodies, intruder).
 
     JAXGRAN_CPU_THREADS=2 python benchmarks/parallel_step.py --n 8000 [--rounds 5]
-        [--steps 2000] [--min-slots 4096] [--out results/parallel_step.jsonl]
+        [--data PACKING.data] [--steps 2000] [--min-slots 4096] [--out results/parallel_step.jsonl]
     python benchmarks/parallel_step.py --table results/parallel_step.jsonl
 
 One process measures one thread count (XLA sizes its pool once per process): run it once per
-`JAXGRAN_CPU_THREADS`. On the dense packing of `benchmarks/data/` (bench_engine.py's), after a
+`JAXGRAN_CPU_THREADS`. On the dense packing of `benchmarks/data/` (bench_engine.py's; or the
+data file `--data` names), after a
 400-step `simulate`, compiled variants alternated in the process, min (median) over
 `--rounds`:
 
@@ -158,8 +159,8 @@ def simulate_pps(state, lists, system, params, steps: int, jax_halves=False) -> 
     return best
 
 
-def measure(n_target: int, rounds: int, steps: int) -> dict:
-    _, atoms, _ = load_or_make_dense(n_target)
+def measure(n_target: int, rounds: int, steps: int, data: str | None = None) -> dict:
+    atoms = jaxgran.read_data(data) if data else load_or_make_dense(n_target)[1]
     system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=V)
     params = jaxgran.ContactParams(mu=0.5)
     state, lists, _, _ = jaxgran.simulate(state, system, params, DT, 400,
@@ -219,6 +220,8 @@ def markdown(rows: list[dict]) -> str:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--n", type=int, default=8000)
+    ap.add_argument("--data", default=None,
+                    help="a LAMMPS data file to measure instead of the dense packing of --n")
     ap.add_argument("--rounds", type=int, default=5)
     ap.add_argument("--steps", type=int, default=2000)
     ap.add_argument("--out", default=os.path.join(HERE, "results", "parallel_step.jsonl"))
@@ -234,7 +237,7 @@ def main(argv=None):
         return
     if not native.available():
         sys.exit("the native kernels are not in use here (see the warning above)")
-    row = measure(a.n, a.rounds, a.steps)
+    row = measure(a.n, a.rounds, a.steps, a.data)
     print(json.dumps(row), flush=True)
     os.makedirs(os.path.dirname(a.out), exist_ok=True)
     with open(a.out, "a") as fh:

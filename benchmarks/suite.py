@@ -3,16 +3,21 @@ against N and batch size, for the step alone and for a run with the sampled anal
 LAMMPS (1 and 2 processes) on the same data.
 
     python benchmarks/suite.py [--sizes 2000 8000 32000 188000] [--batches 1 2 4 8]
-        [--batch-n 2000] [--steps 2000] [--no-lammps] [--lammps-max-n 200000]
+        [--batch-n 2000] [--steps 2000] [--no-lammps] [--lammps-max-n 300000]
         [--data 188000=paper.data]
 
 For each size, in a fresh worker process (so that the peak RSS is that size's):
 
 - the configuration: the dense packing of bench_engine.py (phi = 0.8, half dumbbells,
   `benchmarks/data/dense_<N>_phi0.8.data`) where it is cached or quick to grow (N <= 8 000),
-  otherwise `bench_engine.atoms_for`'s lattice (phi ~ 0.73, also half dumbbells; a dense
-  188 000 would take hours to grow on this CPU), or the data file `--data N=FILE` names for
-  that size (for example a paper-size packing of `jaxgran pack`);
+  otherwise `bench_engine.atoms_for`'s lattice (also half dumbbells, spaced: phi 0.49
+  in the table), or the data file `--data N=FILE` names for
+  that size (for example a paper-size packing of `jaxgran pack`: `jaxgran pack
+  studies/box_ladder/configs/h3.0_seed1.toml --no-store --out paper.data` gives the paper's
+  283 465 atoms, with `--set system.lx=1.0 --set system.h=1.0` 31 421 atoms at the same
+  phi = 0.82; the lattice is a gas with almost no contacts, where the pair kernel is a small
+  part of the step). N counts atoms (a dumbbell's two lobes are two), and so does
+  `--lammps-max-n`;
 - **step**: `simulate` with the bare observables (drag, N_c), after a warm-up that compiles
   the chunk and the rebuild, `--steps` steps (rebuilds included; a timed call in which the
   lists grew, which recompiles, is timed again from where it ended, up to twice, and the
@@ -214,7 +219,7 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, nargs="+", default=[1, 2],
                     help="cores jaxgran may use (JAXGRAN_CPU_THREADS), one worker each")
     ap.add_argument("--no-lammps", action="store_true")
-    ap.add_argument("--lammps-max-n", type=int, default=200000)
+    ap.add_argument("--lammps-max-n", type=int, default=300000)
     ap.add_argument("--data", nargs="*", default=[], metavar="N=FILE",
                     help="use this LAMMPS data file for size N")
     ap.add_argument("--out", default=None)
