@@ -2,7 +2,7 @@
 velocities, and the physics that must not change on another backend. Prints one table.
 
     python benchmarks/gpu_check.py [--n 188000] [--steps 2000] [--batch 8] [--batch-n 8000]
-                                   [--gradient-steps 1000] [--dense] [--smoke]
+                                   [--gradient-steps 1000] [--dense] [--data FILE] [--smoke]
 
 What it does, in this order (each line printed as soon as it is measured):
 
@@ -12,8 +12,12 @@ What it does, in this order (each line printed as soon as it is measured):
 3. The paper-size system: `jaxgran.lattice_atoms` with about `--n` mobile grains (half
    dumbbells, phi ~ 0.48; with `--dense` it is grown to phi ~ 0.8 by
    `benchmarks/dense_packing.py`, which takes minutes more), an intruder of 5 cm at
-   0.25 m/s. A warm-up `simulate` (compilation), then `--steps` timed steps: particle-steps
-   per second, and the paper's V = 0.25 m/s run (3 m, 6e6 steps) extrapolated in minutes.
+   0.25 m/s. A warm-up `simulate` (compilation), then `--steps` timed steps, twice (the faster
+   counts): particle-steps per second, and the paper's V = 0.25 m/s run (3 m, 6e6 steps)
+   extrapolated in minutes.
+   With `--data FILE` (the paper's packing: `benchmarks/data/paper_h3.0_seed1.data`, which
+   git ignores: carry it to the machine, 50 MB) that packing instead, timed with its rows in
+   spatial order (the default) and again in the file's id order.
 4. A batch of `--batch` velocities on a `--batch-n` system (`simulate_batch`), timed the
    same way: member-particle-steps per second.
 5. The gradient of a `--gradient-steps`-step window's mean drag (all 8 parameters) against
@@ -69,7 +73,8 @@ def collision_check() -> dict:
     return dict(rebound_over_approach=float(-v[0, 0] / 0.1), dtype=str(jnp.zeros(1).dtype))
 
 
-def step_rate(n_target: int, steps: int, dense: bool) -> dict:
+def step_rate(n_target: int, steps: int, dense: bool, data: str | None = None,
+              row_order: str = "spatial") -> dict:
     import jax
     import numpy as np
 
@@ -77,7 +82,10 @@ def step_rate(n_target: int, steps: int, dense: bool) -> dict:
     jg.setup()  # float64 and the cores: importing jaxgran does neither
 
     h = float(np.sqrt(n_target / DENSITY))
-    if dense:
+    made_s = 0.0
+    if data:
+        atoms = jg.read_data(data)
+    elif dense:
         sys.path.insert(0, HERE)
         import dense_packing
 
@@ -87,20 +95,22 @@ def step_rate(n_target: int, steps: int, dense: bool) -> dict:
     else:
         atoms = jg.lattice_atoms(2 * h, h, dumbbell_fraction=0.5, intruder_diameter=0.05,
                                  speed=0.05, spacing=1.0, seed=0, intruder_velocity=V)
-        made_s = 0.0
-    system, state, _ = jg.from_atoms(atoms, intruder_velocity=V)
+    system, state, _ = jg.from_atoms(atoms, intruder_velocity=V, row_order=row_order)
     params = jg.ContactParams(mu=0.5)
     t0 = time.perf_counter()
     state, lists, _, _ = jg.simulate(state, system, params, DT, 400, sample_every=100)
     jax.block_until_ready(state)
     warm = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    state, lists, samples, info = jg.simulate(state, system, params, DT, steps,
-                                              sample_every=100, lists=lists)
-    jax.block_until_ready(state)
-    wall = time.perf_counter() - t0
+    wall = float("inf")
+    for _ in range(2):  # the faster of two calls: a call whose lists grew compiles again
+        t0 = time.perf_counter()
+        state, lists, samples, info = jg.simulate(state, system, params, DT, steps,
+                                                  sample_every=100, lists=lists)
+        jax.block_until_ready(state)
+        wall = min(wall, time.perf_counter() - t0)
     pps = system.n_mobile * steps / wall
     return dict(n_mobile=system.n_mobile, steps=steps, wall_s=wall, warmup_s=warm,
+                source=data or ("dense" if dense else "lattice"), row_order=row_order,
                 packing_s=made_s, pps=pps, rebuilds=info.rebuilds,
                 paper_run_minutes=6e6 * system.n_mobile / pps / 60,
                 final_drag=float(samples["drag"][-1]))
@@ -181,6 +191,9 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--batch-n", type=int, default=8000)
     ap.add_argument("--dense", action="store_true")
+    ap.add_argument("--data", default=None,
+                    help="a LAMMPS data file for the step (e.g. the paper's packing), timed "
+                         "in both row orders")
     ap.add_argument("--gradient-steps", type=int, default=1000)
     ap.add_argument("--smoke", action="store_true", help="tiny sizes, for a CPU")
     a = ap.parse_args(argv)
@@ -201,11 +214,14 @@ def main(argv=None):
     say(f"two-disk elastic collision: rebound/approach = "
         f"{out['collision']['rebound_over_approach']:.9f} (1 exactly for Hertz without damping;"
         f" dtype {out['collision']['dtype']})")
-    out["step"] = step_rate(a.n, a.steps, a.dense)
-    s = out["step"]
+    out["step"] = s = step_rate(a.n, a.steps, a.dense, a.data)
     say(f"step: N = {s['n_mobile']}, {s['steps']} steps in {s['wall_s']:.2f} s "
         f"(compile+warm-up {s['warmup_s']:.1f} s): {s['pps']:.3g} particle-steps/s; "
         f"paper V = 0.25 run (6e6 steps) ~ {s['paper_run_minutes']:.0f} min")
+    if a.data:  # what the spatial row order gains on this backend (gathers, scatters)
+        out["step_file_order"] = sf = step_rate(a.n, a.steps, a.dense, a.data, "file")
+        say(f"step, rows in the file's id order: {sf['pps']:.3g} particle-steps/s "
+            f"(spatial order {s['pps'] / sf['pps']:.2f}x)")
     out["batch"] = batch_rate(a.batch_n, a.batch, a.steps)
     b = out["batch"]
     say(f"batch: {b['batch']} velocities x N = {b['n_mobile']}, {b['steps']} steps in "
@@ -220,6 +236,8 @@ def main(argv=None):
         say(f"peak device memory {out['peak_memory_gb']:.2f} GB")
     say("\n| what | N | batch | particle-steps/s |\n|---|---|---|---|")
     say(f"| step, float64 | {s['n_mobile']} | 1 | {s['pps']:.3g} |")
+    if a.data:
+        say(f"| step, float64, rows in id order | {sf['n_mobile']} | 1 | {sf['pps']:.3g} |")
     say(f"| batch of velocities, float64 | {b['n_mobile']} | {b['batch']} | "
         f"{b['member_pps']:.3g} |")
     say(f"| gradient / simulate ({g['steps']} steps) | {g['n_grains']} grains | 1 | "
