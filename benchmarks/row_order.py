@@ -7,10 +7,10 @@ alternated (issue 19).
 
 `--params drag`: the drag run's law (mu 0.5, no background damping, the intruder at 0.25 m/s);
 `--params packing`: the packing protocol's relaxation (mu 0, viscous damping 1000/s, the
-intruder at rest). Each round runs `--steps` steps of `simulate` on each order after a 200-step
-warm-up (rebuilds included, bare observables); prints ms per step, min (median) over rounds,
-the rebuilds a round made, and particle-steps/s. Figures in benchmarks/RESULTS.md ("Spatial row
-order").
+intruder at rest). Each round runs `--steps` steps of `simulate` on each order (rebuilds
+included, bare observables), after a 200-step warm-up and an untimed call of the same length;
+prints ms per step, min (median) over rounds, the rebuilds a round made, and particle-steps/s.
+Figures in benchmarks/RESULTS.md ("Rows in spatial order").
 """
 
 from __future__ import annotations
@@ -31,20 +31,22 @@ import jaxgran  # noqa: E402
 jaxgran.setup()
 
 import jax  # noqa: E402
+from bench_engine import DT, SAMPLE_EVERY, V  # noqa: E402
 
 from jaxgran.io.lammps_data import read_data  # noqa: E402
 
-DT = 2e-6
-SAMPLE_EVERY = 100
-PARAMS = {"drag": (jaxgran.ContactParams(mu=0.5), 0.25),
+PARAMS = {"drag": (jaxgran.ContactParams(mu=0.5), V),
           "packing": (jaxgran.ContactParams(mu=0.0, viscous=1000.0), 0.0)}
 
 
-def prepared(atoms, order: str, params, velocity: float):
-    """`(system, state, lists)` of the packing in `order`, after a 200-step warm-up."""
+def prepared(atoms, order: str, params, velocity: float, steps: int = 200):
+    """`(system, state, lists)` of the packing in `order`, after a 200-step warm-up and an
+    untimed call of `steps` steps (what the timed calls run: nothing left to compile)."""
     system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=velocity,
                                           row_order=order)
     state, lists, _, _ = jaxgran.simulate(state, system, params, DT, 200,
+                                          sample_every=SAMPLE_EVERY)
+    state, lists, _, _ = jaxgran.simulate(state, system, params, DT, steps, lists=lists,
                                           sample_every=SAMPLE_EVERY)
     return system, state, lists
 
@@ -61,7 +63,8 @@ def main(argv=None):
         ap.error(f"--steps must be a multiple of {SAMPLE_EVERY}")
     params, velocity = PARAMS[args.params]
     atoms = read_data(args.packing)
-    runs = {order: prepared(atoms, order, params, velocity) for order in ("file", "spatial")}
+    runs = {order: prepared(atoms, order, params, velocity, args.steps)
+            for order in ("file", "spatial")}
     seconds = {order: [] for order in runs}
     rebuilds = {order: [] for order in runs}
     for _ in range(args.rounds):

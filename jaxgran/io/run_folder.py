@@ -29,7 +29,7 @@ from ..core import neighbors as nl
 from ..core.state import State, System, replace
 from . import atomic
 
-__all__ = ["COLUMNS", "RunError", "append_timeseries", "checkpoint_info", "columns",
+__all__ = ["COLUMNS", "LEGACY_ROW_ORDER", "RunError", "append_timeseries", "checkpoint_info", "columns",
            "json_text", "load_checkpoint", "load_samples", "read_timeseries", "save_checkpoint",
            "save_samples", "write_timeseries"]
 
@@ -133,6 +133,10 @@ def save_checkpoint(folder: Path, state: State, lists, info: dict,
     atomic.save_npz(folder / "checkpoint.npz", arrays)
 
 
+#: the row order of checkpoints written before they recorded one (systems.ROW_ORDERS)
+LEGACY_ROW_ORDER = "file"
+
+
 def checkpoint_info(folder: Path) -> dict | None:
     """The bookkeeping of `folder`'s `checkpoint.npz` (None if there is none or it cannot be
     read), without its arrays: to build the system the way the checkpoint's was built.
@@ -142,7 +146,7 @@ def checkpoint_info(folder: Path) -> dict | None:
             info = json.loads(str(data["info"]))
     except (OSError, ValueError, KeyError):
         return None
-    info.setdefault("row_order", "file")
+    info.setdefault("row_order", LEGACY_ROW_ORDER)
     return info
 
 
@@ -162,7 +166,7 @@ def load_checkpoint(folder: Path, template: State, system: System,
     """
     with np.load(folder / "checkpoint.npz") as data:
         info = json.loads(str(data["info"]))
-        saved_order = info.setdefault("row_order", "file")
+        saved_order = info.setdefault("row_order", LEGACY_ROW_ORDER)
         if row_order is not None and saved_order != row_order:
             raise RunError(f"{folder}/checkpoint.npz holds its rows in {saved_order!r} order, "
                            f"this system in {row_order!r}: build it with row_order="

@@ -55,9 +55,9 @@ from pathlib import Path
 import numpy as np
 
 from ..io import atomic
-from ..io.run_folder import (COLUMNS, RunError, append_timeseries, checkpoint_info,  # noqa: F401
-                             load_checkpoint, load_samples, read_timeseries, save_checkpoint,
-                             save_samples, write_timeseries)
+from ..io.run_folder import (COLUMNS, LEGACY_ROW_ORDER, RunError,  # noqa: F401
+                             append_timeseries, checkpoint_info, load_checkpoint, load_samples,
+                             read_timeseries, save_checkpoint, save_samples, write_timeseries)
 from ..io.run_folder import columns as _columns
 from ..io.run_folder import json_text as _json
 from . import config as cfg
@@ -470,7 +470,8 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     if resuming:
         # the packing the run started from, not a new one, in the checkpoint's row order
         config = dict(config, packing=dict(config["packing"], file=str(folder / "packing.data")))
-        row_order = (checkpoint_info(folder) or {}).get("row_order", "file")
+        # (an unreadable checkpoint is refused by load_checkpoint below, with its reason)
+        row_order = (checkpoint_info(folder) or {}).get("row_order", LEGACY_ROW_ORDER)
     atoms, system, state, layout, params, source, warning = prepare_run(config, say,
                                                                         row_order=row_order)
     folder.mkdir(parents=True, exist_ok=True)  # after the inputs passed their checks
