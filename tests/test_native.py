@@ -16,6 +16,7 @@ import pytest
 import jaxgran as jg
 from helpers import crowded_lattice
 from jaxgran import forces, integrate, native
+from jaxgran.core import intruder
 from jaxgran import neighbors as nl
 from jaxgran.simulation import default_skin
 from jaxgran.state import replace
@@ -192,6 +193,111 @@ def test_carried_springs_are_the_jax_paths(crowded, bigger, monkeypatch):
         assert (native.SPRING_SLOTS_TARGET in exported.mlir_module()) == expected, platform
 
 
+def test_rebuild_finds_the_same_pairs_for_positions_outside_the_box(crowded):
+    # positions are not wrapped into the box between rebuilds: grains a few box lengths out
+    # (and below zero) take the cell search's std::fmod path, inside it the identity
+    system, state, lists = crowded
+    skin = default_skin(system)
+    p = state.particles
+    rows = jnp.arange(system.n_particles)
+    laps = jnp.where(rows % 3 == 0, 3.0, jnp.where(rows % 3 == 1, -2.0, 0.0))
+    shifted = p.position.at[:, 0].add(laps * system.lx)
+    if system.periodic_y:
+        shifted = shifted.at[:, 1].add(-laps * system.ly)
+    outside = replace(state, particles=replace(p, position=shifted))
+    rebuild = jax.jit(lambda lst, s: nl.rebuild(lst, s, system, skin))
+    inside, out = rebuild(lists, state), rebuild(lists, outside)
+    assert _pairs(out) == _pairs(inside)
+    assert not bool(out.overflow)
+
+
+def test_the_displacement_check_is_the_jax_value_bit_for_bit(crowded):
+    """`native.max_displacement_sq` gives `neighbors._jax_max_displacement_sq`'s bits, NaN
+    included, one member or a batch under `vmap`; gradients pass it by (it is information for
+    the rebuild, not physics); other platforms lower the JAX reduction."""
+    system, state, lists = crowded
+    skin = default_skin(system)
+    shift = jax.random.uniform(jax.random.key(3), (system.n_particles, 2), minval=-skin,
+                               maxval=skin)
+    position = state.particles.position + shift
+    intruder = state.intruder.position + jnp.array([0.3, -0.1]) * skin
+
+    def check(x, xi):
+        return nl.max_displacement_sq(x, xi, lists, system)
+
+    def reference(x, xi):
+        return nl._jax_max_displacement_sq(x, lists.reference, xi, lists.intruder_reference)
+
+    got, want = jax.jit(check)(position, intruder), jax.jit(reference)(position, intruder)
+    assert float(want) > 0.0
+    assert np.asarray(got).tobytes() == np.asarray(want).tobytes()
+    # the intruder's displacement alone, when it is the largest
+    far = intruder + 10.0 * skin
+    assert float(jax.jit(check)(position, far)) == float(jax.jit(reference)(position, far))
+    assert np.isnan(float(jax.jit(check)(position.at[3, 1].set(jnp.nan), intruder)))
+    batch = jnp.stack([position, 0.5 * position + 0.5 * state.particles.position, position])
+    batched = jax.jit(jax.vmap(check, in_axes=(0, None)))(batch, intruder)
+    for b in range(3):
+        assert float(batched[b]) == float(jax.jit(reference)(batch[b], intruder))
+    gradient = jax.grad(lambda x: check(x, intruder) + jnp.sum(x))(position)
+    np.testing.assert_array_equal(np.asarray(gradient), np.ones(position.shape))
+    for platform, expected in (("cpu", True), ("cuda", False)):
+        exported = jax.export.export(jax.jit(check), platforms=(platform,), disabled_checks=[
+            jax.export.DisabledSafetyCheck.custom_call(native.DISPLACEMENT_TARGET)])(
+            position, intruder)
+        assert (native.DISPLACEMENT_TARGET in exported.mlir_module()) == expected, platform
+
+
+@pytest.mark.parametrize("update_spring", [True, False])
+def test_the_intruder_kernel_matches_the_jax_path(crowded, update_spring):
+    """`native.intruder_forces` (through `intruder.intruder_forces`) against the JAX path:
+    the grain forces and torques it adds to, the intruder's force and the springs to rounding;
+    a batch under `vmap` as a loop; the gradient is the JAX path's (it differentiates it)."""
+    system, state, lists = crowded
+    if not system.has_intruder:
+        pytest.skip("no intruder in this box")
+    p = state.particles
+    grain_force = jax.random.normal(jax.random.key(4), (system.n_mobile, 2))
+    grain_torque = jax.random.normal(jax.random.key(5), (system.n_mobile,))
+    args = (p.position, p.velocity, p.spin, state.springs.intruder, state.intruder, lists,
+            system, FRICTIONAL, DT)
+    assert np.count_nonzero(np.asarray(state.springs.intruder)) > 0  # contacts with history
+
+    def native_path(*a):
+        return intruder.intruder_forces(*a, update_spring, grain_force, grain_torque)
+
+    def jax_path(*a):
+        return intruder._jax_intruder_forces(*a, grain_force, grain_torque,
+                                             update_spring=update_spring)
+
+    got, want = jax.jit(native_path)(*args), jax.jit(jax_path)(*args)
+    for name, a, b in zip(["force", "torque", "intruder", "spring"], got, want, strict=True):
+        a, b = np.asarray(a), np.asarray(b)
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-13 * np.max(np.abs(b)), err_msg=name)
+    assert np.max(np.abs(np.asarray(want[2]))) > 0.0  # the intruder is pushed
+
+    shifts = jnp.array([0.0, 0.01, -0.02])
+
+    def at(shift):
+        return native_path(p.position, p.velocity + shift, *args[2:])
+
+    batched = jax.jit(jax.vmap(at))(shifts)
+    for b, shift in enumerate(shifts):
+        for x, y in zip(batched, jax.jit(at)(shift), strict=True):
+            np.testing.assert_array_equal(np.asarray(x[b]), np.asarray(y))
+
+    def loss(path, position, mu):
+        outputs = path(position, *args[1:7], jg.ContactParams(mu=mu), DT)
+        return sum(jnp.sum(o * w) for o, w in zip(outputs, (1.0, 2.0, 3.0, 1e6)))
+
+    position = p.position
+    g_native = jax.grad(lambda x, m: loss(native_path, x, m), (0, 1))(position, 0.5)
+    g_jax = jax.grad(lambda x, m: loss(jax_path, x, m), (0, 1))(position, 0.5)
+    for a, b in zip(g_native, g_jax, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 def test_rebuild_reports_overflow(crowded):
     system, state, _ = crowded
     skin = default_skin(system)
@@ -209,6 +315,8 @@ def test_other_platforms_lower_the_jax_law(crowded):
     system, state, lists = crowded
     skin = default_skin(system)
     step_targets = (native.TARGET, native.DRIFT_TARGET, native.KICK_TARGET)
+    if system.has_intruder:
+        step_targets += (native.INTRUDER_TARGET,)
     allow = [jax.export.DisabledSafetyCheck.custom_call(t)
              for t in (*step_targets, native.HALF_LIST_TARGET)]
     step = jax.jit(lambda s, lst: integrate.step(s, system, lst, FRICTIONAL, DT))

@@ -277,9 +277,7 @@ def test_other_platforms_lower_the_jax_halves_vjp(crowded, native_vjps):
         return jnp.sum(_advance(integrate.step, state, system, lists, params, 2)
                        .particles.velocity ** 2)
 
-    targets = (native.TARGET, native.VJP_TARGET, native.HALF_LIST_TARGET, native.DRIFT_TARGET,
-               native.KICK_TARGET, native.DRIFT_VJP_TARGET, native.KICK_VJP_TARGET)
-    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
+    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in native.ALL_TARGETS]
     for platform, expected in (("cpu", True), ("cuda", False)):
         exported = jax.export.export(jax.jit(jax.grad(speed)), platforms=(platform,),
                                      disabled_checks=allow)(jg.ContactParams().kn)

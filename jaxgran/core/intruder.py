@@ -8,6 +8,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import native
 from .contact import ContactParams, PairResult, hertz_history
 from .neighbors import ContactLists, minimum_image
 from .state import Intruder, System
@@ -70,23 +71,62 @@ def intruder_forces(position, velocity, spin, spring, intruder: Intruder, lists:
     `grain_force` `[n_mobile, 2]` and `grain_torque` `[n_mobile]`, if given, are the
     accumulators the grains' shares are added to (saves a zero array and a pass over it).
 
+    On the CPU in float64 the native kernel computes them (`native.intruder_forces`, the same
+    law to rounding, one loop instead of about twenty small XLA operations a step), and a
+    gradient differentiates the JAX path below at the same inputs.
+
     **Returns:** `(grain_force [n_mobile, 2], grain_torque [n_mobile], intruder_force [2],
     spring [C, 2])`. The intruder's force is minus the sum of the forces on its partners.
     """
+    n_mobile = system.n_mobile
+    if grain_force is None:
+        grain_force = jnp.zeros((n_mobile, 2), position.dtype)
+    if grain_torque is None:
+        grain_torque = jnp.zeros((n_mobile,), position.dtype)
+    args = (position, velocity, spin, spring, intruder, lists, system, params, dt,
+            grain_force, grain_torque)
+    if position.dtype == jnp.float64 and native.available():
+        return _NATIVE[bool(update_spring)](*args)
+    return _jax_intruder_forces(*args, update_spring=update_spring)
+
+
+def _native_or_jax(update_spring: bool):
+    """`intruder_forces` by the native kernel on the CPU (the JAX path elsewhere),
+    differentiated by the JAX path's vjp at the same inputs."""
+
+    def native_path(*args):
+        *head, grain_force, grain_torque = args
+        return native.intruder_forces(*head, update_spring, grain_force, grain_torque)
+
+    def jax_path(*args):
+        return _jax_intruder_forces(*args, update_spring=update_spring)
+
+    @jax.custom_vjp
+    def forces(*args):
+        return jax.lax.platform_dependent(*args, cpu=native_path, default=jax_path)
+
+    forces.defvjp(lambda *args: (forces(*args), args),
+                  lambda args, cotangent: jax.vjp(jax_path, *args)[1](cotangent))
+    return forces
+
+
+def _jax_intruder_forces(position, velocity, spin, spring, intruder: Intruder,
+                         lists: ContactLists, system: System, params: ContactParams, dt,
+                         grain_force, grain_torque, update_spring: bool = True):
+    """`intruder_forces` in JAX (other platforms, float32, gradients, and the kernel's
+    reference)."""
     pairs = intruder_pairs(position, velocity, spin, spring, intruder, lists, system, params,
                            dt, update_spring)
     idx = lists.intruder_neighbors
     f = jnp.stack([pairs.force_x, pairs.force_y], axis=-1)
-    n_mobile = system.n_mobile
-    if grain_force is None:
-        grain_force = jnp.zeros((n_mobile, 2), f.dtype)
-    if grain_torque is None:
-        grain_torque = jnp.zeros((n_mobile,), f.dtype)
     grain_force = grain_force.at[idx].add(f, mode="drop")
     grain_torque = grain_torque.at[idx].add(pairs.torque_i, mode="drop")
     intruder_force = -jnp.sum(f, axis=0)
     spring = jnp.stack([pairs.spring_x, pairs.spring_y], axis=-1)
     return grain_force, grain_torque, intruder_force, spring
+
+
+_NATIVE = {True: _native_or_jax(True), False: _native_or_jax(False)}
 
 
 def drag(intruder: Intruder):

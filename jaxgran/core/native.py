@@ -1,7 +1,8 @@
 """The native CPU kernels, called from JAX through XLA's FFI (`jaxgran/core/csrc/hertz_pairs.cc`,
 `integrate.cc`): the grain-pair contact forces of a step as one compiled loop, the grain half
-list at a rebuild from a cell list, and the two halves of the velocity-Verlet step around the
-force evaluation (`drift`, `kick`: one pass over the particle and body rows each).
+list at a rebuild from a cell list, the two halves of the velocity-Verlet step around the
+force evaluation (`drift`, `kick`: one pass over the particle and body rows each), and the
+displacement check after each step (`max_displacement_sq`).
 
 Why: XLA's CPU compiler splits the JAX contact law (`contact.hertz_history`) into about 20 loops
 over the pair slots, one per output and per square root or division, and each re-reads the
@@ -10,7 +11,10 @@ against a ~0.5 kB minimum (benchmarks/RESULTS.md). The C++ loop reads each pair'
 into per-slot results, then scatters them into the particles, in pieces over XLA's thread
 pool (each piece into its own buffer, summed in piece order: `hertz_pairs.cc`, "Threads").
 The rebuild was jax-md's `update` (57 ms of a 65 ms rebuild at N = 33 122), a quarter of a run
-once the forces were native; the cell list in C++ gives the same pair set.
+once the forces were native; the cell list in C++ gives the same pair set. Its search tests
+each candidate without a branch (the tests on `j < i` and on the distance were unpredictable
+branches, most of its time). The displacement check was a tree of XLA reductions costing a
+tenth of the step at 8 000 grains; the kernel gives the same bits.
 
 The step's halves: XLA ran the integration, the rigid-body sums and the walls' rows as a few
 dozen small loops and concatenations that it does not split over threads below a few hundred
@@ -77,6 +81,12 @@ DRIFT_TARGET = "jaxgran_drift"
 KICK_TARGET = "jaxgran_kick"
 DRIFT_VJP_TARGET = "jaxgran_drift_vjp"
 KICK_VJP_TARGET = "jaxgran_kick_vjp"
+DISPLACEMENT_TARGET = "jaxgran_max_displacement"
+INTRUDER_TARGET = "jaxgran_intruder_forces"
+#: every custom-call target of the library (what `jax.export` of a CPU program may hold)
+ALL_TARGETS = (TARGET, VJP_TARGET, HALF_LIST_TARGET, SPRING_SLOTS_TARGET, DRIFT_TARGET,
+               KICK_TARGET, DRIFT_VJP_TARGET, KICK_VJP_TARGET, DISPLACEMENT_TARGET,
+               INTRUDER_TARGET)
 SOURCE = Path(__file__).with_name("csrc") / "hertz_pairs.cc"
 #: every source of the library: the pair kernels, the integration step (`integrate.cc`) and
 #: its vjp (`integrate_vjp.cc`)
@@ -110,6 +120,9 @@ MIN_ROWS_PER_PIECE = 2048
 #: the same for the integration step's two halves (`drift`, `kick`), in mobile rows: a row
 #: costs a few nanoseconds, a hand-off to the pool microseconds
 MIN_ROWS_PER_STEP_PIECE = 2048
+#: the same for the displacement check after each step (`max_displacement_sq`): a row costs
+#: a fraction of a nanosecond there, so only long arrays are split
+MIN_ROWS_PER_CHECK_PIECE = 32768
 #: the vjp kernel differentiates only the pair slots that touch (the others' cotangents are
 #: zeros), through a list of them where fewer than this percentage of a piece's slots touch
 #: and over the whole piece where more do: the list's gathers and scatters cost more per slot
@@ -266,6 +279,12 @@ def _load() -> str | None:
                                     jax.ffi.pycapsule(library.JaxgranDriftVjp), platform="cpu")
         jax.ffi.register_ffi_target(KICK_VJP_TARGET,
                                     jax.ffi.pycapsule(library.JaxgranKickVjp), platform="cpu")
+        jax.ffi.register_ffi_target(INTRUDER_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranIntruderForces),
+                                    platform="cpu")
+        jax.ffi.register_ffi_target(DISPLACEMENT_TARGET,
+                                    jax.ffi.pycapsule(library.JaxgranMaxDisplacement),
+                                    platform="cpu")
     except (NativeBuildError, OSError, AttributeError) as error:
         if mode() == "require":
             raise NativeBuildError(f"{ENVIRONMENT_VARIABLE}=require: {error}") from error
@@ -317,6 +336,9 @@ def grain_forces(position, velocity, spin, spring, lists, system, params, dt,
     `forces.grain_forces`'s JAX path (float64 only; call only where `available()`)."""
     f64 = jnp.float64
     floats = _float_inputs(position, velocity, spin, spring, lists, system, params, dt)
+    # every row's radius (the kernel reads the mobile ones): a scan of steps would slice the
+    # mobile radii anew at every step, a copy XLA does not hoist out of the loop
+    floats = floats[:8] + (jnp.asarray(system.radius, f64),) + floats[9:]
     n_mobile = system.n_mobile
     out_types = (
         jax.ShapeDtypeStruct((n_mobile, 2), f64),
@@ -440,6 +462,46 @@ def kick(force, torque, velocity, spin, orientation, body_velocity, body_spin, m
     return call(force, torque, velocity, spin, orientation, body_velocity, body_spin, mass,
                 inertia, body_mass, body_inertia, lobe_offset, _kick_scalars(dt, viscous),
                 **_step_attributes())
+
+
+def intruder_forces(position, velocity, spin, spring, intruder, lists, system, params, dt,
+                    update_spring: bool, grain_force, grain_torque):
+    """The intruder's contacts by the native kernel (`hertz_pairs.cc`): the same as
+    `intruder.intruder_forces`'s JAX path with the grain accumulators given, to rounding:
+    `(grain_force [n_mobile, 2], grain_torque [n_mobile], intruder_force [2], spring [C, 2])`
+    (float64 only; call only where `available()`; no gradient: `intruder.intruder_forces`
+    differentiates the JAX path)."""
+    f64 = jnp.float64
+    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
+        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
+        system.ly)])
+    body = jnp.concatenate([jnp.asarray(intruder.position, f64),
+                            jnp.asarray(intruder.velocity, f64),
+                            jnp.asarray(system.intruder_radius, f64)[None]])
+    out_types = _like(grain_force, grain_torque) + (
+        jax.ShapeDtypeStruct((2,), f64), jax.ShapeDtypeStruct(spring.shape, f64))
+    # the grain forces and torques (operands 0, 1) are added to in place
+    call = jax.ffi.ffi_call(INTRUDER_TARGET, out_types, vmap_method=VMAP_METHOD,
+                            input_output_aliases=_aliases({0: 0, 1: 1}))
+    return call(grain_force, grain_torque, position, velocity, spin,
+                jnp.asarray(system.radius, f64), spring,
+                lists.intruder_neighbors.astype(jnp.int32), lists.intruder_m_eff, body,
+                scalars, periodic_y=np.int64(bool(system.periodic_y)),
+                update_spring=np.int64(bool(update_spring)))
+
+
+def max_displacement_sq(position, reference, intruder_position, intruder_reference):
+    """The largest squared displacement of a mobile row (`position[:n_mobile]` `[N, 2]`
+    against `reference` `[n_mobile, 2]`) or of the intruder (`[2]` each) by the native kernel
+    (`integrate.cc`): `[]`, bit for bit `neighbors.max_displacement_sq`'s JAX value, NaN
+    included (float64 only; call only where `available()`). Piecewise information for the
+    rebuild decision: no gradient flows through it."""
+    arrays = (position, reference, intruder_position, intruder_reference)
+    call = jax.ffi.ffi_call(DISPLACEMENT_TARGET,
+                            jax.ShapeDtypeStruct(position.shape[:-2], jnp.float64),
+                            vmap_method=VMAP_METHOD)
+    return call(*(jax.lax.stop_gradient(a) for a in arrays), pieces=np.int64(PIECES or 0),
+                min_rows=np.int64(MIN_ROWS_PER_CHECK_PIECE))
 
 
 def _in_dtypes(primals, cotangents):

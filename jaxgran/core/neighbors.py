@@ -474,8 +474,21 @@ def empty_springs(lists: ContactLists, dtype=jnp.float64) -> Springs:
 
 
 def max_displacement_sq(position, intruder_position, lists: ContactLists, system: System):
-    """Largest squared displacement of a mobile grain or the intruder since the build."""
-    d = position[: system.n_mobile] - lists.reference
+    """Largest squared displacement of a mobile grain or the intruder since the build, `[]`
+    (checked after every step). On the CPU in float64 the native kernel computes it
+    (`native.max_displacement_sq`, the same bits): XLA ran it as a tree of small reductions
+    that cost a tenth of the step at 8 000 grains (benchmarks/RESULTS.md)."""
+    if position.dtype == jnp.float64 and native.available():
+        arrays = (position, lists.reference, intruder_position, lists.intruder_reference)
+        return jax.lax.platform_dependent(*arrays, cpu=native.max_displacement_sq,
+                                          default=_jax_max_displacement_sq)
+    return _jax_max_displacement_sq(position, lists.reference, intruder_position,
+                                    lists.intruder_reference)
+
+
+def _jax_max_displacement_sq(position, reference, intruder_position, intruder_reference):
+    """`max_displacement_sq` in JAX (other platforms, float32, and the kernel's reference)."""
+    d = position[: reference.shape[0]] - reference
     grains = jnp.max(jnp.sum(d * d, axis=-1), initial=0.0)
-    di = intruder_position - lists.intruder_reference
+    di = intruder_position - intruder_reference
     return jnp.maximum(grains, jnp.sum(di * di))

@@ -316,7 +316,7 @@ ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
                            ffi::Buffer<ffi::F64> radius_j,   // [K]
                            ffi::Buffer<ffi::F64> m_eff,      // [K]
                            ffi::Buffer<ffi::F64> reduced,    // [K]
-                           ffi::Buffer<ffi::F64> radius,     // [n_mobile]
+                           ffi::Buffer<ffi::F64> radius,     // [N] (or [n_mobile])
                            ffi::Buffer<ffi::F64> scalars,    // [8] kn kt gn gt mu dt lx ly
                            ffi::ResultBuffer<ffi::F64> force,       // [n_mobile, 2]
                            ffi::ResultBuffer<ffi::F64> torque,      // [n_mobile]
@@ -326,10 +326,15 @@ ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
   // one member, or a batch under jax.vmap (vmap_method="broadcast_all": every operand gets
   // the same leading batch dimensions), each member split over the pool (pieces: 0 for one
   // per thread of the pool, at most one per min_slots slots)
+  // the radii of every row (the first n_mobile are read): the whole array, so that a scan
+  // of steps does not slice it anew at every step (XLA does not hoist the slice)
   const int64_t n = spin.dimensions().back();
   const int64_t k_total = pair_i.dimensions().back();
-  const int64_t n_mobile = radius.dimensions().back();
+  const int64_t n_mobile = torque->dimensions().back();
+  const int64_t radius_rows = radius.dimensions().back();
   if (n < 1) return ffi::Error::InvalidArgument("jaxgran native kernel: no particles");
+  if (radius_rows < n_mobile)
+    return ffi::Error::InvalidArgument("jaxgran native kernel: fewer radii than mobile rows");
   const int64_t batch = spin.element_count() / n;
   in_place(spring, spring_out);  // the springs are updated in place
   for (int64_t b = 0; b < batch; ++b) {
@@ -340,7 +345,7 @@ ffi::Error GrainForcesImpl(ffi::ThreadPool pool,
                      spin.typed_data() + b * n, pair_i.typed_data() + b * k_total, pair_j.typed_data() + b * k_total,
                      radius_i.typed_data() + b * k_total, radius_j.typed_data() + b * k_total,
                      m_eff.typed_data() + b * k_total, reduced.typed_data() + b * k_total,
-                     radius.typed_data() + b * n_mobile, scalars.typed_data() + b * 8,
+                     radius.typed_data() + b * radius_rows, scalars.typed_data() + b * 8,
                      force->typed_data() + b * 2 * n_mobile,
                      torque->typed_data() + b * n_mobile,
                      spring_out->typed_data() + b * 2 * k_total, n, k_total, n_mobile,
@@ -963,11 +968,14 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
   std::vector<int64_t> cell_of(n), start(nx * ny + 1, 0), members(n);
   std::vector<int32_t> cell_x(n), cell_y(n);
   for (int64_t p = 0; p < n; ++p) {
-    double bx = std::fmod(x[2 * p], lx);
+    // std::fmod (exact) only outside the box: inside it, it is the identity, and the call
+    // was a third of the search's time
+    const double px = x[2 * p];
+    double bx = px >= 0.0 && px < lx ? px : std::fmod(px, lx);
     if (bx < 0) bx += lx;
     double by = x[2 * p + 1] - y_low;
     if (periodic_y) {
-      by = std::fmod(by, ly);
+      by = by >= 0.0 && by < ly ? by : std::fmod(by, ly);
       if (by < 0) by += ly;
     }
     const int64_t cx = std::clamp<int64_t>(static_cast<int64_t>(bx / lx * nx), 0, nx - 1);
@@ -1034,15 +1042,100 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
     }
   };
 
-  int64_t found = 0;
-  if (pieces <= 1) {  // one thread: straight into the outputs
-    find(0, n, [&](int64_t i, int64_t j) {
-      if (found < capacity) {
-        out_i[found] = static_cast<int32_t>(i);
-        out_j[found] = static_cast<int32_t>(j);
+  // rows [i_begin, i_end) appended to `own` as (i, j) pairs, in the order of `find`: without
+  // repeated cells, the three cells of a row of the stencil are one or two runs of the
+  // cell-ordered copies (`sorted_x`, ...), searched without branches (a pair's test is a
+  // select and the store is unconditional, kept by advancing the cursor or not: the branches
+  // on j < i and on the distance were unpredictable, most of the search's time)
+  std::vector<double> sorted_x(n), sorted_y(n), sorted_r(n);
+  std::vector<int32_t> sorted_id(n);
+  for (int64_t q = 0; q < n; ++q) {
+    const int64_t p = members[q];
+    sorted_x[q] = x[2 * p];
+    sorted_y[q] = x[2 * p + 1];
+    sorted_r[q] = r[p];
+    sorted_id[q] = static_cast<int32_t>(p);
+  }
+  auto search = [&](int64_t i_begin, int64_t i_end, std::vector<int32_t>& own) {
+    if (repeats) {
+      find(i_begin, i_end, [&](int64_t i, int64_t j) {
+        own.push_back(static_cast<int32_t>(i));
+        own.push_back(static_cast<int32_t>(j));
+      });
+      return;
+    }
+    size_t cursor = own.size();
+    for (int64_t i = i_begin; i < i_end; ++i) {
+      const int64_t cx = cell_x[i], cy = cell_y[i];
+      // the runs of cells (y offset, then x offset -1, 0, 1 wrapped), as `find` visits them
+      int64_t runs[6][2];
+      int64_t n_runs = 0, candidates = 0;
+      for (int64_t oy = -1; oy <= 1; ++oy) {
+        int64_t yy = cy + oy;
+        if (periodic_y) {
+          yy = yy < 0 ? yy + ny : (yy >= ny ? yy - ny : yy);
+        } else if (yy < 0 || yy >= ny) {
+          continue;
+        }
+        const int64_t row = yy * nx;
+        auto run = [&](int64_t c0, int64_t c1) {  // cells [c0, c1] of this row
+          runs[n_runs][0] = start[row + c0];
+          runs[n_runs][1] = start[row + c1 + 1];
+          candidates += runs[n_runs][1] - runs[n_runs][0];
+          ++n_runs;
+        };
+        if (cx == 0) {
+          run(nx - 1, nx - 1);
+          run(0, 1);
+        } else if (cx == nx - 1) {
+          run(nx - 2, nx - 1);
+          run(0, 0);
+        } else {
+          run(cx - 1, cx + 1);
+        }
       }
-      ++found;
-    });
+      if (own.size() < cursor + 2 * candidates) own.resize(2 * (cursor + 2 * candidates));
+      int32_t* out = own.data();
+      const double xi = x[2 * i], yi = x[2 * i + 1], ri = r[i];
+      const int32_t me = static_cast<int32_t>(i);
+      // j = i - 1 is i's own body's other lobe when i is a body's second lobe; walls pair
+      // with no wall
+      const bool second_lobe = i >= n_disks && i < n_mobile && ((i - n_disks) & 1) != 0;
+      const bool wall = i >= n_mobile;
+      for (int64_t m = 0; m < n_runs; ++m) {
+        for (int64_t q = runs[m][0]; q < runs[m][1]; ++q) {
+          const int32_t j = sorted_id[q];
+          double dx = xi - sorted_x[q];
+          double dy = yi - sorted_y[q];
+          dx = dx - lx * (std::fabs(dx) < quarter_lx ? 0.0 : std::nearbyint(dx / lx));
+          if (periodic_y)
+            dy = dy - ly * (std::fabs(dy) < quarter_ly ? 0.0 : std::nearbyint(dy / ly));
+          const double reach = ri + sorted_r[q] + skin;
+          const bool excluded = (wall & (j >= n_mobile)) | (second_lobe & (j == me - 1));
+          const bool keep = (j < me) & !excluded & (dx * dx + dy * dy < reach * reach);
+          out[cursor] = me;
+          out[cursor + 1] = j;
+          cursor += keep ? 2 : 0;
+        }
+      }
+    }
+    own.resize(cursor);
+  };
+
+  int64_t found = 0;
+  auto copy_out = [&](const std::vector<int32_t>& own) {
+    for (size_t m = 0; m < own.size(); m += 2, ++found) {
+      if (found < capacity) {
+        out_i[found] = own[m];
+        out_j[found] = own[m + 1];
+      }
+    }
+  };
+  if (pieces <= 1) {  // one thread
+    static thread_local std::vector<int32_t> own;
+    own.clear();
+    search(0, n, own);
+    copy_out(own);
   } else {  // rows in pieces, each piece's pairs in its own list, concatenated in order
     // row i has about i partners j < i among its candidates, so piece p starts at row
     // n sqrt(p / pieces): about equal work each (equal row counts left the first piece,
@@ -1051,21 +1144,8 @@ void half_list_one(const double* x, const double* r, const double* s, int32_t* o
       return p >= pieces ? n : static_cast<int64_t>(n * std::sqrt(double(p) / double(pieces)));
     };
     std::vector<std::vector<int32_t>> lists(pieces);
-    run_pieces(pool, pieces, [&](int64_t p) {
-      std::vector<int32_t>& own = lists[p];
-      find(first_row(p), first_row(p + 1), [&](int64_t i, int64_t j) {
-        own.push_back(static_cast<int32_t>(i));
-        own.push_back(static_cast<int32_t>(j));
-      });
-    });
-    for (const std::vector<int32_t>& own : lists) {
-      for (size_t m = 0; m < own.size(); m += 2, ++found) {
-        if (found < capacity) {
-          out_i[found] = own[m];
-          out_j[found] = own[m + 1];
-        }
-      }
-    }
+    run_pieces(pool, pieces, [&](int64_t p) { search(first_row(p), first_row(p + 1), lists[p]); });
+    for (const std::vector<int32_t>& own : lists) copy_out(own);
   }
   for (int64_t k = found; k < capacity; ++k) out_i[k] = out_j[k] = static_cast<int32_t>(n);
   *count = static_cast<int32_t>(std::min<int64_t>(found, INT32_MAX));
@@ -1140,6 +1220,88 @@ ffi::Error SpringSlotsImpl(ffi::Buffer<ffi::S32> old_i,   // [K0]
     spring_slots_one(old_i.typed_data() + b * k_old, old_j.typed_data() + b * k_old, k_old,
                      new_i.typed_data() + b * k_new, new_j.typed_data() + b * k_new, k_new, n,
                      slot->typed_data() + b * k_new);
+  }
+  return ffi::Error::Success();
+}
+
+
+// ---------------------------------------------------------------------------------------
+// The intruder's contacts (`intruder.intruder_forces`, which this mirrors line by line): the
+// law on each candidate pair (grain g, intruder), the grain's side added to the grain forces
+// and torques in place, the intruder's force minus their sum, and the candidates' springs.
+// XLA ran these few dozen pairs as about twenty small operations a step, a few percent of
+// the step at 8 000 grains (benchmarks/RESULTS.md); here they are one loop, on one thread.
+template <bool periodic_y, bool update_spring>
+__attribute__((optimize("no-trapping-math"))) void intruder_one(
+    double* __restrict f, double* __restrict tq, const double* __restrict x,
+    const double* __restrict v, const double* __restrict w, const double* __restrict radius,
+    const double* __restrict spring, const int32_t* __restrict idx,
+    const double* __restrict meff, const double* __restrict body, const double* __restrict s,
+    double* __restrict f_intruder, double* __restrict spring_out, int64_t n,
+    int64_t n_mobile, int64_t c_total) {
+  // body: the intruder's x, y, vx, vy and radius R; s: kn kt gn gt mu dt lx ly
+  const Law law{s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], 1.0 / s[6], 1.0 / s[7]};
+  const double big_r = body[4];
+  const int64_t last = n - 1;
+  double fx_sum = 0.0, fy_sum = 0.0;
+  for (int64_t c = 0; c < c_total; ++c) {
+    // a candidate is a mobile grain; empty slots hold n_mobile (clipped like jnp.take)
+    const int64_t g = idx[c];
+    const bool cand = g >= 0 && g < n_mobile;
+    const int64_t k = g < 0 ? 0 : (g > last ? last : g);
+    const double ri = radius[k];
+    const PairOut out = pair_law<periodic_y, update_spring>(
+        law, x[2 * k] - body[0], x[2 * k + 1] - body[1], v[2 * k] - body[2],
+        v[2 * k + 1] - body[3], w[k], 0.0, ri, big_r, meff[c], ri * big_r / (ri + big_r),
+        cand, spring[2 * c], spring[2 * c + 1]);
+    spring_out[2 * c] = out.sx;
+    spring_out[2 * c + 1] = out.sy;
+    fx_sum += out.fx;
+    fy_sum += out.fy;
+    if (cand) {  // mode="drop": only mobile rows receive
+      f[2 * g] += out.fx;
+      f[2 * g + 1] += out.fy;
+      tq[g] += ri * out.t;
+    }
+  }
+  f_intruder[0] = -fx_sum;
+  f_intruder[1] = -fy_sum;
+}
+
+ffi::Error IntruderForcesImpl(ffi::Buffer<ffi::F64> force,     // [n_mobile, 2]
+                              ffi::Buffer<ffi::F64> torque,    // [n_mobile]
+                              ffi::Buffer<ffi::F64> position,  // [N, 2]
+                              ffi::Buffer<ffi::F64> velocity,  // [N, 2]
+                              ffi::Buffer<ffi::F64> spin,      // [N]
+                              ffi::Buffer<ffi::F64> radius,    // [N]
+                              ffi::Buffer<ffi::F64> spring,    // [C, 2]
+                              ffi::Buffer<ffi::S32> idx,       // [C]
+                              ffi::Buffer<ffi::F64> m_eff,     // [C]
+                              ffi::Buffer<ffi::F64> body,      // [5] x y vx vy R
+                              ffi::Buffer<ffi::F64> scalars,   // [8] kn kt gn gt mu dt lx ly
+                              ffi::ResultBuffer<ffi::F64> force_out,     // [n_mobile, 2]
+                              ffi::ResultBuffer<ffi::F64> torque_out,    // [n_mobile]
+                              ffi::ResultBuffer<ffi::F64> intruder_out,  // [2]
+                              ffi::ResultBuffer<ffi::F64> spring_out,    // [C, 2]
+                              int64_t periodic_y, int64_t update_spring) {
+  // one member, or a batch under jax.vmap (vmap_method="broadcast_all")
+  const int64_t n = spin.dimensions().back();
+  const int64_t n_mobile = torque.dimensions().back();
+  const int64_t c_total = idx.dimensions().back();
+  if (n < 1) return ffi::Error::InvalidArgument("jaxgran native intruder: no particles");
+  const int64_t batch = spin.element_count() / n;
+  in_place(force, force_out);  // the grain forces are added to in place
+  in_place(torque, torque_out);
+  auto one = periodic_y ? (update_spring ? intruder_one<true, true> : intruder_one<true, false>)
+                        : (update_spring ? intruder_one<false, true> : intruder_one<false, false>);
+  for (int64_t b = 0; b < batch; ++b) {
+    one(force_out->typed_data() + b * 2 * n_mobile, torque_out->typed_data() + b * n_mobile,
+        position.typed_data() + b * 2 * n, velocity.typed_data() + b * 2 * n,
+        spin.typed_data() + b * n, radius.typed_data() + b * n,
+        spring.typed_data() + b * 2 * c_total, idx.typed_data() + b * c_total,
+        m_eff.typed_data() + b * c_total, body.typed_data() + b * 5,
+        scalars.typed_data() + b * 8, intruder_out->typed_data() + b * 2,
+        spring_out->typed_data() + b * 2 * c_total, n, n_mobile, c_total);
   }
   return ffi::Error::Success();
 }
@@ -1230,3 +1392,24 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(
         .Attr<int64_t>("periodic_y")
         .Attr<int64_t>("pieces")
         .Attr<int64_t>("min_rows"));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(
+    JaxgranIntruderForces, IntruderForcesImpl,
+    ffi::Ffi::Bind()
+        .Arg<ffi::Buffer<ffi::F64>>()  // force
+        .Arg<ffi::Buffer<ffi::F64>>()  // torque
+        .Arg<ffi::Buffer<ffi::F64>>()  // position
+        .Arg<ffi::Buffer<ffi::F64>>()  // velocity
+        .Arg<ffi::Buffer<ffi::F64>>()  // spin
+        .Arg<ffi::Buffer<ffi::F64>>()  // radius
+        .Arg<ffi::Buffer<ffi::F64>>()  // spring
+        .Arg<ffi::Buffer<ffi::S32>>()  // idx
+        .Arg<ffi::Buffer<ffi::F64>>()  // m_eff
+        .Arg<ffi::Buffer<ffi::F64>>()  // intruder: x y vx vy R
+        .Arg<ffi::Buffer<ffi::F64>>()  // scalars
+        .Ret<ffi::Buffer<ffi::F64>>()  // force
+        .Ret<ffi::Buffer<ffi::F64>>()  // torque
+        .Ret<ffi::Buffer<ffi::F64>>()  // intruder force
+        .Ret<ffi::Buffer<ffi::F64>>()  // spring
+        .Attr<int64_t>("periodic_y")
+        .Attr<int64_t>("update_spring"));

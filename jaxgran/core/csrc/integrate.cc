@@ -28,6 +28,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <vector>
 
 #include "pieces.h"
 #include "step_rows.h"
@@ -277,6 +278,68 @@ ffi::Error KickImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> f,  // [n_mobile
   return ffi::Error::Success();
 }
 
+
+// The largest squared displacement since the lists' build (`neighbors.max_displacement_sq`):
+// over the mobile rows, max_i |x_i - x_i^ref|^2 (0 without any), and the intruder's
+// |x - x^ref|^2; NaN if any of them is NaN, as jnp.max gives it. No contraction into fused
+// multiply-adds, so that every square is the one XLA's loop computes, bit for bit. One pass
+// that XLA ran as a multiply, a tree of reduce-windows and a maximum: a tenth of the step at
+// 8 000 grains (benchmarks/RESULTS.md). Pieces of rows over the pool on long arrays only: the
+// maximum does not depend on the split.
+__attribute__((optimize("fp-contract=off"))) void displacement_rows(
+    const double* __restrict x, const double* __restrict ref, int64_t r0, int64_t r1,
+    double& largest, bool& nan) {
+  double m = 0.0;
+  int bad = 0;
+#pragma omp simd reduction(max : m) reduction(| : bad)
+  for (int64_t i = r0; i < r1; ++i) {
+    const double dx = x[2 * i] - ref[2 * i];
+    const double dy = x[2 * i + 1] - ref[2 * i + 1];
+    const double d = dx * dx + dy * dy;
+    bad |= d != d;  // (the maximum's comparison drops a NaN: flagged apart)
+    m = d > m ? d : m;
+  }
+  largest = m;
+  nan = bad != 0;
+}
+
+ffi::Error MaxDisplacementImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> x,  // [N, 2]
+                               ffi::Buffer<ffi::F64> ref,                       // [n_mobile, 2]
+                               ffi::Buffer<ffi::F64> intruder,                  // [2]
+                               ffi::Buffer<ffi::F64> intruder_ref,              // [2]
+                               ffi::ResultBuffer<ffi::F64> out,                 // []
+                               int64_t pieces, int64_t min_rows) {
+  // one member, or a batch under jax.vmap (vmap_method="broadcast_all")
+  const int64_t batch = out->element_count();
+  if (batch < 1) return ffi::Error::Success();
+  const int64_t rows = x.element_count() / (2 * batch);
+  const int64_t n_mobile = ref.element_count() / (2 * batch);
+  const int64_t count = piece_count(n_mobile, pool.num_threads(), pieces, min_rows);
+  std::vector<double> largest(count);
+  std::vector<char> nan(count);
+  for (int64_t m = 0; m < batch; ++m) {
+    const double* xm = x.typed_data() + m * 2 * rows;
+    const double* rm = ref.typed_data() + m * 2 * n_mobile;
+    run_pieces(&pool, count, [&](int64_t p) {
+      bool bad = false;
+      displacement_rows(xm, rm, jaxgran::cut(n_mobile, count, p),
+                        jaxgran::cut(n_mobile, count, p + 1), largest[p], bad);
+      nan[p] = bad;
+    });
+    double grains = 0.0, own = 0.0;
+    bool bad = false, own_bad = false;
+    for (int64_t p = 0; p < count; ++p) {
+      grains = largest[p] > grains ? largest[p] : grains;
+      bad |= nan[p] != 0;
+    }
+    displacement_rows(intruder.typed_data() + 2 * m, intruder_ref.typed_data() + 2 * m, 0, 1,
+                      own, own_bad);
+    const double result = grains > own ? grains : own;
+    out->typed_data()[m] = (bad || own_bad) ? std::nan("") : result;
+  }
+  return ffi::Error::Success();
+}
+
 }  // namespace
 
 XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxgranDrift, DriftImpl,
@@ -333,5 +396,16 @@ XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxgranKick, KickImpl,
                                   .Ret<ffi::Buffer<ffi::F64>>()  // w
                                   .Ret<ffi::Buffer<ffi::F64>>()  // bv
                                   .Ret<ffi::Buffer<ffi::F64>>()  // bw
+                                  .Attr<int64_t>("pieces")
+                                  .Attr<int64_t>("min_rows"));
+
+XLA_FFI_DEFINE_HANDLER_SYMBOL(JaxgranMaxDisplacement, MaxDisplacementImpl,
+                              ffi::Ffi::Bind()
+                                  .Ctx<ffi::ThreadPool>()
+                                  .Arg<ffi::Buffer<ffi::F64>>()  // x
+                                  .Arg<ffi::Buffer<ffi::F64>>()  // reference
+                                  .Arg<ffi::Buffer<ffi::F64>>()  // intruder position
+                                  .Arg<ffi::Buffer<ffi::F64>>()  // intruder reference
+                                  .Ret<ffi::Buffer<ffi::F64>>()  // largest square
                                   .Attr<int64_t>("pieces")
                                   .Attr<int64_t>("min_rows"));
