@@ -23,8 +23,8 @@
 //
 // Threads: the pair slots are cut into P contiguous pieces (P = the threads of XLA's intra-op
 // pool, fewer on short lists: `Split`); each piece runs the law over its slots and scatters
-// into a private per-particle buffer, then the buffers are summed in piece order, split by
-// particle rows. No atomics and no split that depends on timing: the result is a function of
+// into a private per-particle buffer (only the rows from its least j to its last i, zeroed
+// and summed), then the buffers are summed in piece order, split by particle rows. No atomics and no split that depends on timing: the result is a function of
 // P only (bit-identical from run to run at one thread count; P = 1 is the serial code).
 
 #include <algorithm>
@@ -279,10 +279,27 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
   }
   // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer; then (phase
   // two) the buffers summed in piece order, rows split over the pool
+  // Each piece zeros and fills only the rows its slots touch, [lo, hi): slots are sorted by
+  // i and j < i, so from the least j to the last i (with rows in spatial order a piece's
+  // partners are mostly near its own rows: zeroing and summing every row of every buffer was
+  // most of what a second thread cost). A row outside a piece's range gets nothing from it,
+  // so the sum skips it there: the same bits as summing its zeros.
+  static thread_local std::vector<int64_t> ranges;
+  ranges.assign(2 * pieces, 0);
+  int64_t* __restrict range = ranges.data();
   auto law_and_scatter = [&](int64_t p) {
     double* buffer = own + p * private_size;
-    for (size_t m = 0; m < private_size; ++m) buffer[m] = 0.0;
     const int64_t k0 = split.begin(p), k1 = split.filled_end(p);
+    int64_t lo = n_mobile, hi = 0;
+    if (k1 > k0) {
+      int32_t least = pj[k0];
+      for (int64_t k = k0 + 1; k < k1; ++k) least = pj[k] < least ? pj[k] : least;
+      lo = std::clamp<int64_t>(least, 0, n_mobile);
+      hi = std::clamp<int64_t>(static_cast<int64_t>(pi[k1 - 1]) + 1, lo, n_mobile);
+    }
+    range[2 * p] = lo;
+    range[2 * p + 1] = hi;
+    for (int64_t m = 3 * lo; m < 3 * hi; ++m) buffer[m] = 0.0;
     loop(law, x, v, w, pi, pj, rad_i, rad_j, meff, red, sp, pair_fx, pair_fy,
          pair_t, n, k_total, k0, k1);
     scatter_pairs(pi, pj, pair_fx, pair_fy, pair_t, buffer, buffer + 2, 3, 3, n_mobile, k0,
@@ -292,7 +309,8 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
     const int64_t m1 = row_begin(n_mobile, pieces, p + 1);
     for (int64_t m = row_begin(n_mobile, pieces, p); m < m1; ++m) {
       double fx = 0.0, fy = 0.0, t = 0.0;
-      for (int64_t q = 0; q < pieces; ++q) {
+      for (int64_t q = 0; q < pieces; ++q) {  // in piece order
+        if (m < range[2 * q] || m >= range[2 * q + 1]) continue;
         const double* b = own + q * private_size + 3 * m;
         fx += b[0];
         fy += b[1];
