@@ -22,7 +22,10 @@ data file `--data` names), after a
   threads, and the pair constants); `rebuild, springs carried`: and the springs moved to
   their new slots (`neighbors.carry_springs`), as `simulate` does at every rebuild;
 - `simulate`: particle-steps/s of a `--steps`-step `simulate` (rebuilds included; bare
-  observables), after a 600-step warm-up, as `suite.py`'s "step" column, best of 2.
+  observables), after a 600-step warm-up, as `suite.py`'s "step" column, best of 2;
+- on two or more threads, `simulate` with the kernels split and in one piece, alternated
+  `--rounds` times in the process (`split_against_serial`): the split's gain where the host's
+  swings fall on both alike (the table's last column, best / best).
 
 Appends one JSON line per run to `--out`; `--table` prints the markdown of a file of them.
 Figures in benchmarks/RESULTS.md ("a parallel native step").
@@ -159,6 +162,34 @@ def simulate_pps(state, lists, system, params, steps: int, jax_halves=False) -> 
     return best
 
 
+def split_against_serial(state, lists, system, params, steps: int, rounds: int) -> dict:
+    """Particle-steps/s of `steps`-step `simulate`s with the kernels split over the threads
+    (`native.PIECES = None`) and in one piece (`PIECES = 1`, the serial kernels) in this one
+    process, alternated `rounds` times: the split's gain measured where the host's swings fall
+    on both alike (separate one- and two-thread processes differed by 5-50% on the same code).
+    Each setting is traced anew (`jax.clear_caches`) and called once untimed per round.
+
+    **Returns:** `{"split": [pps...], "one_piece": [pps...]}`."""
+    kept = native.PIECES
+    out = {"split": [], "one_piece": []}
+    try:
+        for _ in range(rounds):
+            for name, pieces in (("split", None), ("one_piece", 1)):
+                native.PIECES = pieces
+                jax.clear_caches()
+                state, lists, _, _ = jaxgran.simulate(state, system, params, DT, steps,
+                                                      lists=lists, sample_every=SAMPLE_EVERY)
+                t0 = time.perf_counter()
+                state, lists, _, _ = jaxgran.simulate(state, system, params, DT, steps,
+                                                      lists=lists, sample_every=SAMPLE_EVERY)
+                jax.block_until_ready(state)
+                out[name].append(system.n_mobile * steps / (time.perf_counter() - t0))
+    finally:
+        native.PIECES = kept
+        jax.clear_caches()
+    return out
+
+
 def measure(n_target: int, rounds: int, steps: int, data: str | None = None) -> dict:
     atoms = jaxgran.read_data(data) if data else load_or_make_dense(n_target)[1]
     system, state, _ = jaxgran.from_atoms(atoms, inertia="sphere", intruder_velocity=V)
@@ -177,8 +208,21 @@ def measure(n_target: int, rounds: int, steps: int, data: str | None = None) -> 
                 simulate_pps=simulate_pps(state, lists, system, params, steps),
                 simulate_pps_jax_halves=simulate_pps(state, lists, system, params, steps,
                                                      jax_halves=True),
+                simulate_split_vs_one_piece=(
+                    split_against_serial(state, lists, system, params, steps, rounds)
+                    if threads > 1 else None),
                 date=datetime.datetime.now().isoformat(timespec="seconds"),
                 loadavg=os.getloadavg(), jax=jax.__version__)
+
+
+def same_process(row: dict) -> str:
+    """`split / one piece` of `split_against_serial`'s bests (and medians), or nothing."""
+    pair = row.get("simulate_split_vs_one_piece")
+    if not pair:
+        return ""
+    best = max(pair["split"]) / max(pair["one_piece"])
+    median = statistics.median(pair["split"]) / statistics.median(pair["one_piece"])
+    return f"{best:.2f} ({median:.2f})"
 
 
 def markdown(rows: list[dict]) -> str:
@@ -191,8 +235,9 @@ def markdown(rows: list[dict]) -> str:
             single.setdefault(r["n_mobile"], r)
     out = ["| N (slots) | threads | simulate pps | efficiency | step us | kernel in the step "
            "us | JAX parts us | step, one-piece kernel us | kernel alone us (one piece) | "
-           "vjp alone us (one piece) | rebuild us | rebuild, springs carried us |",
-           "|" + "---|" * 12]
+           "vjp alone us (one piece) | rebuild us | rebuild, springs carried us | "
+           "simulate split / one piece, same process |",
+           "|" + "---|" * 13]
     for r in rows:
         n, t, us = r["n_mobile"], r["threads"], r["us"]
         one = single.get(n)
@@ -213,7 +258,8 @@ def markdown(rows: list[dict]) -> str:
         out.append(f"| {n} ({r['slots']}) | {threads} | {r['simulate_pps']:.3g} | {eff} | "
                    f"{cell('step')} | {us['step'][0] - us['jax_parts'][0]:.0f} | "
                    f"{cell('jax_parts')} | {cell('step, one piece')} | {pair('kernel')} | "
-                   f"{pair('vjp')} | {cell('rebuild')} | {cell('rebuild, springs carried')} |")
+                   f"{pair('vjp')} | {cell('rebuild')} | {cell('rebuild, springs carried')} | "
+                   f"{same_process(r)} |")
     return "\n".join(out)
 
 

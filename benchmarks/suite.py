@@ -34,7 +34,8 @@ Then a batch table at `--batch-n`, on all cores: `simulate_batch` of B members (
 to 0.5) against B single runs, each timed after an untimed call of the same shapes.
 
 float64 throughout: float32 has not been shown accurate for this study (not measured). Prints
-both tables as markdown and writes `benchmarks/results/suite_<date>.json`.
+both tables as markdown and writes `benchmarks/results/suite_<date>.json` (with the time of
+day added where that file exists; `--out` names another).
 """
 
 from __future__ import annotations
@@ -261,7 +262,7 @@ def main(argv=None):
     md = size_table(rows) + "\n\n" + (batch_table(brows) if brows else "")
     print()
     print(md)
-    out = a.out or os.path.join(HERE, "results", f"suite_{datetime.date.today()}.json")
+    out = a.out or default_out(os.path.join(HERE, "results"))
     os.makedirs(os.path.dirname(out), exist_ok=True)
     with open(out, "w") as fh:
         json.dump(dict(date=datetime.datetime.now().isoformat(timespec="seconds"),
@@ -270,6 +271,16 @@ def main(argv=None):
                        machine=be.machine_info(lammps_version), sizes=rows, batches=brows,
                        table_markdown=md), fh, indent=1)
     print(f"\nwrote {out}")
+
+
+def default_out(folder: str) -> str:
+    """`suite_<date>.json` in `folder`, or `suite_<date>_<HHMMSS>.json` where a run of the
+    same day wrote that one already (an earlier run's results are never overwritten)."""
+    now = datetime.datetime.now()
+    path = os.path.join(folder, f"suite_{now.date()}.json")
+    if os.path.exists(path):
+        path = os.path.join(folder, f"suite_{now.date()}_{now:%H%M%S}.json")
+    return path
 
 
 if __name__ == "__main__":
