@@ -5,6 +5,7 @@ box kinds and both spring modes; its gradient and its `vmap`), the cell-list reb
 jax-md's list (the same pair set, overflow reported), the springs carried to a rebuilt list
 against the JAX path's sorted search, and the `JAXGRAN_NATIVE` switch."""
 
+import functools
 import os
 import shutil
 
@@ -211,16 +212,17 @@ def test_rebuild_finds_the_same_pairs_for_positions_outside_the_box(crowded):
     assert not bool(out.overflow)
 
 
-def test_the_displacement_check_is_the_jax_value_bit_for_bit(crowded):
-    """`native.max_displacement_sq` gives `neighbors._jax_max_displacement_sq`'s bits, NaN
-    included, one member or a batch under `vmap`; gradients pass it by (it is information for
-    the rebuild, not physics); other platforms lower the JAX reduction."""
+@pytest.mark.parametrize("split", [False, True])
+def test_the_displacement_check_is_the_jax_value(crowded, split, monkeypatch):
+    """`native.max_displacement_sq` gives `neighbors._jax_max_displacement_sq`'s value to an
+    ulp (XLA fuses some sums of two squares into multiply-adds), NaN where it is NaN, the
+    grains' or the intruder's the largest, one member or a batch under `vmap`, in one piece or
+    several (`split`); gradients pass it by; other platforms lower the JAX reduction."""
     system, state, lists = crowded
+    if split:  # pieces on any machine (a one-core pool runs them one after another)
+        monkeypatch.setattr(native, "PIECES", 3)
+        monkeypatch.setattr(native, "MIN_ROWS_PER_CHECK_PIECE", 1)
     skin = default_skin(system)
-    shift = jax.random.uniform(jax.random.key(3), (system.n_particles, 2), minval=-skin,
-                               maxval=skin)
-    position = state.particles.position + shift
-    intruder = state.intruder.position + jnp.array([0.3, -0.1]) * skin
 
     def check(x, xi):
         return nl.max_displacement_sq(x, xi, lists, system)
@@ -228,17 +230,28 @@ def test_the_displacement_check_is_the_jax_value_bit_for_bit(crowded):
     def reference(x, xi):
         return nl._jax_max_displacement_sq(x, lists.reference, xi, lists.intruder_reference)
 
-    got, want = jax.jit(check)(position, intruder), jax.jit(reference)(position, intruder)
-    assert float(want) > 0.0
-    assert np.asarray(got).tobytes() == np.asarray(want).tobytes()
-    # the intruder's displacement alone, when it is the largest
-    far = intruder + 10.0 * skin
-    assert float(jax.jit(check)(position, far)) == float(jax.jit(reference)(position, far))
-    assert np.isnan(float(jax.jit(check)(position.at[3, 1].set(jnp.nan), intruder)))
+    native_check, jax_check = jax.jit(check), jax.jit(reference)
+    keys = jax.random.split(jax.random.key(3), 24)
+    for k, key in enumerate(keys):
+        shift = jax.random.uniform(key, (system.n_particles, 2), minval=-skin, maxval=skin)
+        # every third sample the intruder moved farthest
+        lead = jax.random.uniform(jax.random.fold_in(key, 1), (2,), minval=-1.0, maxval=1.0)
+        intruder = state.intruder.position + lead * skin * (4.0 if k % 3 == 0 else 0.1)
+        position = state.particles.position + shift
+        got, want = float(native_check(position, intruder)), float(jax_check(position, intruder))
+        assert want > 0.0
+        np.testing.assert_allclose(got, want, rtol=4.5e-16, atol=0)  # two ulps
+    position = state.particles.position + shift
+    assert np.isnan(float(native_check(position.at[3, 1].set(jnp.nan), intruder)))
+    assert np.isnan(float(native_check(position, intruder.at[0].set(jnp.nan))))
+    if system.n_walls:  # walls' rows are not mobile: a NaN there is not a displacement
+        assert not np.isnan(float(native_check(position.at[-1, 0].set(jnp.nan), intruder)))
     batch = jnp.stack([position, 0.5 * position + 0.5 * state.particles.position, position])
-    batched = jax.jit(jax.vmap(check, in_axes=(0, None)))(batch, intruder)
+    leads = jnp.stack([intruder, state.intruder.position, intruder + 3.0 * skin])
+    batched = jax.jit(jax.vmap(check))(batch, leads)
     for b in range(3):
-        assert float(batched[b]) == float(jax.jit(reference)(batch[b], intruder))
+        np.testing.assert_allclose(float(batched[b]), float(jax_check(batch[b], leads[b])),
+                                   rtol=4.5e-16, atol=0)
     gradient = jax.grad(lambda x: check(x, intruder) + jnp.sum(x))(position)
     np.testing.assert_array_equal(np.asarray(gradient), np.ones(position.shape))
     for platform, expected in (("cpu", True), ("cuda", False)):
@@ -287,15 +300,23 @@ def test_the_intruder_kernel_matches_the_jax_path(crowded, update_spring):
         for x, y in zip(batched, jax.jit(at)(shift), strict=True):
             np.testing.assert_array_equal(np.asarray(x[b]), np.asarray(y))
 
-    def loss(path, position, mu):
-        outputs = path(position, *args[1:7], jg.ContactParams(mu=mu), DT)
-        return sum(jnp.sum(o * w) for o, w in zip(outputs, (1.0, 2.0, 3.0, 1e6)))
+    def loss(position, mu, force, torque, spring, jax_path=False):
+        inputs = (position, *args[1:3], spring, *args[4:7], jg.ContactParams(mu=mu), DT)
+        outputs = (intruder._jax_intruder_forces(*inputs, force, torque,
+                                                 update_spring=update_spring) if jax_path
+                   else intruder.intruder_forces(*inputs, update_spring, force, torque))
+        weights = (jnp.cos(force), jnp.sin(torque), 3.0, 1e6)
+        return sum(jnp.sum(o * w) for o, w in zip(outputs, weights))
 
-    position = p.position
-    g_native = jax.grad(lambda x, m: loss(native_path, x, m), (0, 1))(position, 0.5)
-    g_jax = jax.grad(lambda x, m: loss(jax_path, x, m), (0, 1))(position, 0.5)
+    # every input's cotangent, the accumulators' (passed through) among them
+    primals = (p.position, 0.5, grain_force, grain_torque, state.springs.intruder)
+    where = tuple(range(len(primals)))
+    g_native = jax.grad(loss, where)(*primals)
+    g_jax = jax.grad(functools.partial(loss, jax_path=True), where)(*primals)
+    assert np.max(np.abs(np.asarray(g_jax[0]))) > 0.0
     for a, b in zip(g_native, g_jax, strict=True):
-        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-13,
+                                   atol=1e-13 * float(np.max(np.abs(np.asarray(b)))))
 
 
 def test_rebuild_reports_overflow(crowded):

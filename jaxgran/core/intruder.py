@@ -105,8 +105,21 @@ def _native_or_jax(update_spring: bool):
     def forces(*args):
         return jax.lax.platform_dependent(*args, cpu=native_path, default=jax_path)
 
-    forces.defvjp(lambda *args: (forces(*args), args),
-                  lambda args, cotangent: jax.vjp(jax_path, *args)[1](cotangent))
+    def forward(*args):
+        # the accumulators are not saved: the outputs are them plus what the other inputs
+        # give, so their cotangents are the outputs' (and a gradient stores no copy of the
+        # grain forces per step)
+        return forces(*args), args[:-2]
+
+    def backward(head, cotangent):
+        c_force, c_torque = cotangent[0], cotangent[1]
+
+        def from_head(*head):
+            return jax_path(*head, jnp.zeros_like(c_force), jnp.zeros_like(c_torque))
+
+        return (*jax.vjp(from_head, *head)[1](cotangent), c_force, c_torque)
+
+    forces.defvjp(forward, backward)
     return forces
 
 

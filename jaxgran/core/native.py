@@ -14,7 +14,7 @@ The rebuild was jax-md's `update` (57 ms of a 65 ms rebuild at N = 33 122), a qu
 once the forces were native; the cell list in C++ gives the same pair set. Its search tests
 each candidate without a branch (the tests on `j < i` and on the distance were unpredictable
 branches, most of its time). The displacement check was a tree of XLA reductions costing a
-tenth of the step at 8 000 grains; the kernel gives the same bits.
+tenth of the step at 8 000 grains; the kernel gives its value to an ulp.
 
 The step's halves: XLA ran the integration, the rigid-body sums and the walls' rows as a few
 dozen small loops and concatenations that it does not split over threads below a few hundred
@@ -493,9 +493,10 @@ def intruder_forces(position, velocity, spin, spring, intruder, lists, system, p
 def max_displacement_sq(position, reference, intruder_position, intruder_reference):
     """The largest squared displacement of a mobile row (`position[:n_mobile]` `[N, 2]`
     against `reference` `[n_mobile, 2]`) or of the intruder (`[2]` each) by the native kernel
-    (`integrate.cc`): `[]`, bit for bit `neighbors.max_displacement_sq`'s JAX value, NaN
-    included (float64 only; call only where `available()`). Piecewise information for the
-    rebuild decision: no gradient flows through it."""
+    (`integrate.cc`): `[]`, `neighbors.max_displacement_sq`'s JAX value to an ulp (XLA fuses
+    some sums of two squares into multiply-adds), NaN where it is NaN (float64 only; call
+    only where `available()`). Information for the rebuild decision: no gradient flows
+    through it."""
     arrays = (position, reference, intruder_position, intruder_reference)
     call = jax.ffi.ffi_call(DISPLACEMENT_TARGET,
                             jax.ShapeDtypeStruct(position.shape[:-2], jnp.float64),

@@ -476,14 +476,15 @@ def empty_springs(lists: ContactLists, dtype=jnp.float64) -> Springs:
 def max_displacement_sq(position, intruder_position, lists: ContactLists, system: System):
     """Largest squared displacement of a mobile grain or the intruder since the build, `[]`
     (checked after every step). On the CPU in float64 the native kernel computes it
-    (`native.max_displacement_sq`, the same bits): XLA ran it as a tree of small reductions
-    that cost a tenth of the step at 8 000 grains (benchmarks/RESULTS.md)."""
+    (`native.max_displacement_sq`, the JAX value to an ulp): XLA ran it as a tree of small
+    reductions that cost a tenth of the step at 8 000 grains (benchmarks/RESULTS.md). Only
+    the rebuild decision reads it: no gradient flows through it on any platform."""
+    arrays = tuple(jax.lax.stop_gradient(a) for a in (
+        position, lists.reference, intruder_position, lists.intruder_reference))
     if position.dtype == jnp.float64 and native.available():
-        arrays = (position, lists.reference, intruder_position, lists.intruder_reference)
         return jax.lax.platform_dependent(*arrays, cpu=native.max_displacement_sq,
                                           default=_jax_max_displacement_sq)
-    return _jax_max_displacement_sq(position, lists.reference, intruder_position,
-                                    lists.intruder_reference)
+    return _jax_max_displacement_sq(*arrays)
 
 
 def _jax_max_displacement_sq(position, reference, intruder_position, intruder_reference):

@@ -23,8 +23,8 @@
 //
 // Threads: the pair slots are cut into P contiguous pieces (P = the threads of XLA's intra-op
 // pool, fewer on short lists: `Split`); each piece runs the law over its slots and scatters
-// into a private per-particle buffer (only the rows from its least j to its last i, zeroed
-// and summed), then the buffers are summed in piece order, split by particle rows. No atomics and no split that depends on timing: the result is a function of
+// into a private per-particle buffer (only the rows between its pairs' least and largest
+// index, zeroed and summed), then the buffers are summed in piece order, split by particle rows. No atomics and no split that depends on timing: the result is a function of
 // P only (bit-identical from run to run at one thread count; P = 1 is the serial code).
 
 #include <algorithm>
@@ -279,11 +279,11 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
   }
   // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer; then (phase
   // two) the buffers summed in piece order, rows split over the pool
-  // Each piece zeros and fills only the rows its slots touch, [lo, hi): slots are sorted by
-  // i and j < i, so from the least j to the last i (with rows in spatial order a piece's
-  // partners are mostly near its own rows: zeroing and summing every row of every buffer was
-  // most of what a second thread cost). A row outside a piece's range gets nothing from it,
-  // so the sum skips it there: the same bits as summing its zeros.
+  // Each piece zeros and fills only the rows its slots touch, [lo, hi): from the least to the
+  // largest index of its pairs (slots are sorted by i and j < i, and with rows in spatial
+  // order a piece's partners lie mostly near its own rows: 80% of all rows at two pieces on
+  // dense packings). A row outside a piece's range gets nothing from it, so the sum skips it
+  // there: the same bits as summing its zeros (a sum from +0.0 never becomes -0.0).
   static thread_local std::vector<int64_t> ranges;
   ranges.assign(2 * pieces, 0);
   int64_t* __restrict range = ranges.data();
@@ -291,11 +291,15 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
     double* buffer = own + p * private_size;
     const int64_t k0 = split.begin(p), k1 = split.filled_end(p);
     int64_t lo = n_mobile, hi = 0;
-    if (k1 > k0) {
-      int32_t least = pj[k0];
-      for (int64_t k = k0 + 1; k < k1; ++k) least = pj[k] < least ? pj[k] : least;
+    if (k1 > k0) {  // (both sides of every slot: no reliance on the list's order)
+      int32_t least = pi[k0], most = pi[k0];
+      for (int64_t k = k0; k < k1; ++k) {
+        const int32_t a = pi[k] < pj[k] ? pi[k] : pj[k], b = pi[k] < pj[k] ? pj[k] : pi[k];
+        least = a < least ? a : least;
+        most = b > most ? b : most;
+      }
       lo = std::clamp<int64_t>(least, 0, n_mobile);
-      hi = std::clamp<int64_t>(static_cast<int64_t>(pi[k1 - 1]) + 1, lo, n_mobile);
+      hi = std::clamp<int64_t>(static_cast<int64_t>(most) + 1, lo, n_mobile);
     }
     range[2 * p] = lo;
     range[2 * p + 1] = hi;

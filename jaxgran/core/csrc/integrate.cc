@@ -281,11 +281,12 @@ ffi::Error KickImpl(ffi::ThreadPool pool, ffi::Buffer<ffi::F64> f,  // [n_mobile
 
 // The largest squared displacement since the lists' build (`neighbors.max_displacement_sq`):
 // over the mobile rows, max_i |x_i - x_i^ref|^2 (0 without any), and the intruder's
-// |x - x^ref|^2; NaN if any of them is NaN, as jnp.max gives it. No contraction into fused
-// multiply-adds, so that every square is the one XLA's loop computes, bit for bit. One pass
-// that XLA ran as a multiply, a tree of reduce-windows and a maximum: a tenth of the step at
-// 8 000 grains (benchmarks/RESULTS.md). Pieces of rows over the pool on long arrays only: the
-// maximum does not depend on the split.
+// |x - x^ref|^2; NaN if any of them is NaN, as jnp.max gives it. The JAX value's to an ulp:
+// XLA fuses some of its sums of two squares into a multiply-add (the intruder's, and short
+// arrays'), this loop does not (GCC; other compilers may), and only a comparison with
+// (skin / 2)^2 reads the result. One pass that XLA ran as a multiply, a tree of
+// reduce-windows and a maximum: a tenth of the step at 8 000 grains (benchmarks/RESULTS.md).
+// Pieces of rows over the pool on long arrays only: the maximum does not depend on the split.
 __attribute__((optimize("fp-contract=off"))) void displacement_rows(
     const double* __restrict x, const double* __restrict ref, int64_t r0, int64_t r1,
     double& largest, bool& nan) {
