@@ -308,6 +308,14 @@ def unavailable_reason() -> str | None:
         return _load()
 
 
+def _law_scalars(system, params, dt):
+    """The law's `[8]` scalars, as the pair and intruder kernels read them: kn kt gamma_n
+    gamma_t mu dt lx ly."""
+    return jnp.stack([jnp.asarray(v, jnp.float64) for v in (
+        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
+        system.ly)])
+
+
 def _float_inputs(position, velocity, spin, spring, lists, system, params, dt):
     """The kernels' float operands, in their order: `position`, `velocity` `[N, 2]`, `spin`
     `[N]`, `spring` `[2, K]`, `radius_i`, `radius_j`, `m_eff`, `reduced_radius` `[K]`, the
@@ -317,11 +325,9 @@ def _float_inputs(position, velocity, spin, spring, lists, system, params, dt):
     to the structure `jax.vjp` of the JAX law gives (`lx` and `ly` are static fields of the
     `System`: their cotangents stop here)."""
     f64 = jnp.float64
-    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
-        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
-        system.ly)])
     return (position, velocity, spin, spring, lists.radius_i, lists.radius_j, lists.m_eff,
-            lists.reduced_radius, system.radius[:system.n_mobile].astype(f64), scalars)
+            lists.reduced_radius, system.radius[:system.n_mobile].astype(f64),
+            _law_scalars(system, params, dt))
 
 
 def _attributes(system, update_spring: bool) -> dict:
@@ -472,9 +478,7 @@ def intruder_forces(position, velocity, spin, spring, intruder, lists, system, p
     (float64 only; call only where `available()`; no gradient: `intruder.intruder_forces`
     differentiates the JAX path)."""
     f64 = jnp.float64
-    scalars = jnp.stack([jnp.asarray(v, f64) for v in (
-        params.kn, params.kt, params.gamma_n, params.gamma_t, params.mu, dt, system.lx,
-        system.ly)])
+    scalars = _law_scalars(system, params, dt)
     body = jnp.concatenate([jnp.asarray(intruder.position, f64),
                             jnp.asarray(intruder.velocity, f64),
                             jnp.asarray(system.intruder_radius, f64)[None]])
