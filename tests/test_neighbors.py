@@ -174,3 +174,52 @@ def test_every_batch_member_gets_the_cutoff_of_the_largest_grains():
         if k == 1:  # pairs a cutoff of the first member's grains would not propose
             assert beyond(expected, position, system, first_cutoff) > 0
         assert listed(batch._member(lists, k)) == expected
+
+
+def _jaxmd_lists_both_ways(system, state, multiplier):
+    """jax-md's list at `state`, from jax-md's own (eager) `allocate` and from
+    `neighbors._jaxmd_allocate` (its `update`, compiled, with the capacities `allocate`
+    would choose)."""
+    skin = default_skin(system)
+    fns = nl._jaxmd_for(system, nl.grain_cutoff(system, skin), multiplier)
+    position = nl._box_coordinates_jit(state.particles.position, system)
+    return fns.fns.allocate(position), nl._jaxmd_allocate(fns, position)
+
+
+@pytest.mark.parametrize("box, periodic_y, multiplier", [
+    ((0.15, 0.06, 0.45), False, 1.5),  # a cell list, walls
+    ((0.15, 0.06, 0.45), True, 1.3),  # y periodic too
+    ((0.15, 0.06, 0.45), False, 2.0),  # the gradient windows' multiplier
+    ((0.05, 0.05, 0.45), False, 1.5),  # fewer than three cells across: no cell list
+])
+def test_compiled_allocation_is_jax_mds_own(box, periodic_y, multiplier):
+    # the same pairs in the same slots and the same capacities as jax-md's eager allocate
+    atoms = random_insertion(*box, 0.5, intruder_diameter=0.02, seed=3)
+    system, state, _ = jg.from_atoms(atoms, periodic_y=periodic_y)
+    eager, compiled = _jaxmd_lists_both_ways(system, state, multiplier)
+    np.testing.assert_array_equal(np.asarray(compiled.idx), np.asarray(eager.idx))
+    np.testing.assert_array_equal(np.asarray(compiled.reference_position),
+                                  np.asarray(eager.reference_position))
+    assert int(compiled.error.code) == int(eager.error.code) == 0
+    for field in ("cell_list_capacity", "max_occupancy", "cell_size", "format"):
+        assert getattr(compiled, field) == getattr(eager, field), field
+    assert (compiled.cell_list_fn is None) == (eager.cell_list_fn is None)
+    # and it updates as jax-md's own list does
+    moved = state.particles.position + 1e-4
+    np.testing.assert_array_equal(np.asarray(compiled.update(moved).idx),
+                                  np.asarray(eager.update(moved).idx))
+
+
+def test_allocation_falls_back_to_jax_mds_own_where_its_internals_differ(monkeypatch):
+    system, state, _ = loose()
+    skin = default_skin(system)
+    fns = nl._jaxmd_for(system, nl.grain_cutoff(system, skin), 1.5)
+
+    def missing(position):  # as a jax-md without the private helper it reads would fail
+        raise AttributeError("module 'jax_md.partition' has no attribute '_cell_dimensions'")
+
+    monkeypatch.setattr(fns, "filling", missing)
+    position = nl._box_coordinates_jit(state.particles.position, system)
+    eager, fallback = fns.fns.allocate(position), nl._jaxmd_allocate(fns, position)
+    np.testing.assert_array_equal(np.asarray(fallback.idx), np.asarray(eager.idx))
+    assert fallback.max_occupancy == eager.max_occupancy

@@ -39,11 +39,19 @@ def rotate(orientation, offset):
     **Returns:** `[B, K, 2]` the same vectors in the lab frame. Uses LAMMPS's `q_to_exyz`
     (`ex = (q0^2 - q3^2, 2 q0 q3)`, `ey = (-2 q0 q3, q0^2 - q3^2)`).
     """
+    xp = _namespace(orientation, offset)
     q0, q3 = orientation[:, 0], orientation[:, 1]
     c = (q0 * q0 - q3 * q3)[:, None]
     s = (2.0 * q0 * q3)[:, None]
     ox, oy = offset[..., 0], offset[..., 1]
-    return jnp.stack([c * ox - s * oy, s * ox + c * oy], axis=-1)
+    return xp.stack([c * ox - s * oy, s * ox + c * oy], axis=-1)
+
+
+def _namespace(*arrays):
+    """numpy where every array is a host (numpy) array, else jax.numpy: a system being built
+    from atoms is computed on the host, one rounding per operation as JAX's op-by-op dispatch
+    gives, without a compilation per operation."""
+    return np if all(isinstance(a, np.ndarray) for a in arrays) else jnp
 
 
 def _normalize(q):
@@ -82,10 +90,11 @@ def lobe_kinematics(position, orientation, velocity, spin, lobe_offset):
     **Returns:** `(lobe_position, lobe_velocity, lever)`, each `[B, 2, 2]`; `lever` is the
     lab-frame vector from the centre of mass to each lobe; `v = V + w z x lever`.
     """
+    xp = _namespace(position, orientation, velocity, spin, lobe_offset)
     lever = rotate(orientation, lobe_offset)
     lobe_position = position[:, None, :] + lever
     w = spin[:, None]
-    lobe_velocity = velocity[:, None, :] + jnp.stack(
+    lobe_velocity = velocity[:, None, :] + xp.stack(
         [-w * lever[..., 1], w * lever[..., 0]], axis=-1
     )
     return lobe_position, lobe_velocity, lever

@@ -24,6 +24,11 @@ Design (issue 2's traps):
   N = 33 122; `rebuild` on the CPU (float64) builds the same pair set with the C++ cell list of
   `native.half_list` (8 ms) and carries jax-md's list unchanged; `allocate` and every other
   platform use jax-md.
+- *Allocation compiled.* jax-md's `allocate` runs op by op; `allocate` builds the same list
+  with jax-md's `update` in one compiled program, given the capacities `allocate` would choose
+  (`_JaxmdLists`). Where a grain sits exactly on a cell boundary the compiled and the eager
+  division can put it in neighbouring cells: the same pairs, listed in another order in its
+  row (the order the native rebuild gives).
 """
 
 from __future__ import annotations
@@ -95,7 +100,7 @@ def intruder_cutoff(system: System, skin: float) -> float:
 
 @functools.lru_cache(maxsize=64)
 def _jaxmd_fns(lx: float, ly: float, periodic_y: bool, cutoff: float, capacity_multiplier: float,
-               n_disks: int, n_bodies: int, n_mobile: int):
+               n_disks: int, n_bodies: int, n_mobile: int) -> "_JaxmdLists":
     """jax-md neighbor-list functions, cached so that compiled code is reused across runs."""
 
     @jax.jit  # one program, not a dozen eager operations, when jax-md allocates
@@ -123,15 +128,84 @@ def _jaxmd_fns(lx: float, ly: float, periodic_y: bool, cutoff: float, capacity_m
     # dr_threshold = 0 makes jax-md's `update` rebuild unconditionally (no lax.cond): the
     # decision to rebuild is ours, taken between chunks. A hair of extra cutoff covers jax-md's
     # float32 box arithmetic in its cell sizes.
-    return partition.neighbor_list(
+    r_cutoff = cutoff * (1.0 + 1e-9)
+    fns = partition.neighbor_list(
         displacement,
         box,
-        r_cutoff=cutoff * (1.0 + 1e-9),
+        r_cutoff=r_cutoff,
         dr_threshold=0.0,
         capacity_multiplier=capacity_multiplier,
         custom_mask_function=exclude,
         format=partition.NeighborListFormat.OrderedSparse,
     )
+    return _JaxmdLists(fns, box, r_cutoff, capacity_multiplier)
+
+
+class _JaxmdLists:
+    """jax-md's list functions for one box, cutoff and capacity multiplier (`fns`), and the
+    two compiled programs with which `allocate` builds jax-md's list.
+
+    jax-md's own `allocate` runs op by op (its capacities depend on the positions): about
+    sixty small compilations, each looked up in the persistent cache at every process's start,
+    most of a second of a short run's start-up. `allocate` (`_jaxmd_allocate`) gets the same
+    list from jax-md's `update`, compiled once, with the capacities jax-md would choose: the
+    cell capacity from the cells' filling, counted in a second small program, and the pair
+    capacity from the count of pairs the update found. Any jax-md whose internals differ from
+    the ones this relies on gets its own `allocate` instead (`_jaxmd_allocate`).
+    """
+
+    def __init__(self, fns, box, r_cutoff: float, capacity_multiplier: float):
+        self.fns = fns
+        self.box = box
+        self.r_cutoff = r_cutoff
+        self.capacity_multiplier = capacity_multiplier
+        # jax-md's neighbor list uses a cell list only where three cells fit each side
+        self.cells = (partition.cell_list(box, r_cutoff, capacity_multiplier)
+                      if np.all(r_cutoff < box / 3.0) else None)
+        self.update_and_count = jax.jit(self._update_and_count)
+        self.filling = jax.jit(self._max_filling)
+
+    def _update_and_count(self, position, template):
+        nbrs = self.fns.update(position, template)
+        return nbrs, jnp.sum(nbrs.idx[0] < position.shape[0])
+
+    def _max_filling(self, position):
+        # jax-md's cell capacity estimate (`_estimate_cell_capacity`), its box and cell size
+        # as `cell_list` derives them
+        box = np.reshape(self.box, (1, -1))
+        _, cell_size, _, _ = partition._cell_dimensions(2, box, self.r_cutoff)
+        return jnp.max(partition.count_cell_filling(position, box, cell_size))
+
+
+def _jaxmd_allocate(lists: _JaxmdLists, position) -> partition.NeighborList:
+    """jax-md's `allocate(position)` (`[N, 2]` in its box): the same pairs in the same slots,
+    the same capacities, in two compiled programs (`_JaxmdLists`); jax-md's own `allocate`
+    where its internals are not the ones this was written for (jax-md 0.2.29)."""
+    try:
+        return _jaxmd_allocate_compiled(lists, position)
+    except (AttributeError, TypeError):
+        return _same_cell_list_fns(lists.fns, lists.fns.allocate(position))
+
+
+def _jaxmd_allocate_compiled(lists: _JaxmdLists, position) -> partition.NeighborList:
+    n = position.shape[0]
+    multiplier = lists.capacity_multiplier
+    cell_capacity = (None if lists.cells is None else
+                     int(int(lists.filling(position)) * multiplier))
+    # the update finds every pair (no capacity cut: at most all n (n - 1) / 2 pairs, jax-md's
+    # limit for this format), then keeps the capacity jax-md would give
+    limit = n * (n - 1) // 2
+    template = partition.NeighborList(
+        np.zeros((2, 0), np.int32), position,
+        partition.PartitionError(np.zeros((), np.uint8)), cell_capacity, limit,
+        partition.NeighborListFormat.OrderedSparse, lists.r_cutoff, lists.cells,
+        lists.fns.update)
+    found, occupancy = lists.update_and_count(position, template)
+    # jax-md's `allocate`: max_occupancy = int(occupancy x multiplier), at most the
+    # candidates' length and the format's limit
+    capacity = min(int(int(occupancy) * multiplier), found.idx.shape[-1], limit)
+    idx = jnp.asarray(np.asarray(found.idx)[:, :capacity])
+    return dataclasses.replace(found, idx=idx, max_occupancy=capacity)
 
 
 def _box_coordinates(position, system: System):
@@ -189,7 +263,8 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
              capacity_multiplier: float = 1.5, pair_capacity: int | None = None,
              pair_multiplier: float = 1.2, cutoff: float | None = None,
              keep: ContactLists | None = None) -> ContactLists:
-    """Build lists with capacities sized from the current configuration (host side, eager).
+    """Build lists with capacities sized from the current configuration (on the host, in a
+    few compiled programs).
 
     **Arguments:** the current `state`, the `system`, the `skin` (m), optional capacities for
     the intruder list (default: 1.5x the current count + 16) and for the pruned pair list
@@ -207,9 +282,9 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
     reallocation and one recompilation.
     """
     cutoff = max(grain_cutoff(system, skin), 0.0 if cutoff is None else float(cutoff))
-    fns = _jaxmd_for(system, cutoff, capacity_multiplier)
     position = state.particles.position
-    nbrs = _same_cell_list_fns(fns, fns.allocate(_box_coordinates_jit(position, system)))
+    nbrs = _jaxmd_allocate(_jaxmd_for(system, cutoff, capacity_multiplier),
+                           _box_coordinates_jit(position, system))
     if intruder_capacity is None or pair_capacity is None:
         cut = intruder_cutoff(system, skin)
         intruder_count, pair_count = (int(c) for c in _counts(nbrs.idx, state, system, skin,

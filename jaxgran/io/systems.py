@@ -174,11 +174,14 @@ def from_atoms(atoms: AtomData, areal_density: float = rigid.AREAL_DENSITY,
     )
 
     # Lobe velocities and spins follow from their body (rigid motion); walls are at rest.
-    # Op by op, not jitted: XLA's fused program rounds the lobe positions differently (1e-18 m)
+    # On the host in numpy, one rounding per operation (as JAX's op-by-op dispatch, which
+    # compiled a dozen small programs here); not jitted: XLA's fused program rounds the lobe
+    # positions differently (1e-18 m)
     lobe_position, lobe_velocity, _ = rigid.lobe_kinematics(
-        _put(com.reshape(n_bodies, 2)), _put(orientation.reshape(n_bodies, 2)),
-        _put(v_body.reshape(n_bodies, 2)), _put(w_body.reshape(n_bodies)),
-        system.lobe_offset,
+        *(np.asarray(a, np.float64) for a in (
+            com.reshape(n_bodies, 2), orientation.reshape(n_bodies, 2),
+            v_body.reshape(n_bodies, 2), w_body.reshape(n_bodies),
+            np.asarray(system.lobe_offset))),
     )
     position = position_all[rows].copy()
     velocity = velocity_all[rows].copy()
