@@ -513,5 +513,23 @@ def _dispatch(args) -> int:
     return run(config, args)
 
 
+def command() -> None:
+    """The `jaxgran` console script: `main`, then the process ends without Python's teardown
+    of JAX's modules and XLA's objects, which took 0.3-0.6 s of every command's wall time
+    (benchmarks/RESULTS.md, "Start-up, third pass"). Every output file is written and closed
+    when `main` returns; stdout and stderr are flushed here. Where Dask was used (`sweep`),
+    or `main` raised (a refusal's exit status, a traceback), Python exits as usual."""
+    code = main()
+    if "distributed" in sys.modules:  # Dask's clients and clusters close at interpreter exit
+        sys.exit(code)
+    import logging
+    import os
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(int(code or 0))
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    command()
