@@ -203,6 +203,56 @@ def test_two_threads_split_in_two_and_repeat_bit_for_bit():
     np.testing.assert_allclose(first["position"], serial["position"], rtol=0, atol=1e-12)
 
 
+# A team of three helpers (started by hand, on any number of cores) or none: each call's
+# pieces, fewer than the team's threads or as many, and its forces' hash over 50 calls.
+_TEAM_CHILD = r"""
+import hashlib, json, sys
+import numpy as np
+import jaxgran as jg
+jg.setup()
+sys.path.insert(0, sys.argv[1])
+import jax
+from helpers import crowded_lattice
+from jaxgran import forces, native
+native.MIN_SLOTS_PER_PIECE = 64
+helpers = native.start_team(int(sys.argv[2]))
+native.PIECES = 1  # (the same state in either process)
+params = jg.ContactParams(mu=0.5)
+system, state, lists = crowded_lattice(False, params, 2e-6, steps=100)
+p = state.particles
+args = (p.position, p.velocity, p.spin, state.springs.grain, lists, system, params, 2e-6)
+hashes = {}
+for pieces in (1, 2, 3, 4):
+    native.PIECES = pieces
+    call = jax.jit(lambda *a: forces.grain_forces(*a, True))
+    digest = hashlib.sha256()
+    for _ in range(50):
+        digest.update(b"".join(np.asarray(o).tobytes() for o in call(*args)))
+    hashes[pieces] = digest.hexdigest()
+print(json.dumps(dict(helpers=helpers, hashes=hashes)))
+"""
+
+
+def test_a_team_larger_than_a_calls_pieces_gives_the_same_bits():
+    # a call of P pieces wakes only P - 1 of the team's helpers (pieces.h, `Team::start`); the
+    # others let it pass. Whichever threads ran them, P pieces give the bits of P pieces run
+    # one after another on one thread, in every one of 50 calls.
+    if not native.available():
+        pytest.skip("the native kernel is not in use here")
+
+    def child(helpers):
+        env = dict(os.environ, JAXGRAN_CPU_THREADS="1", JAX_ENABLE_X64="1")
+        proc = subprocess.run([sys.executable, "-c", _TEAM_CHILD, os.path.dirname(__file__),
+                               str(helpers)], env=env, capture_output=True, text=True,
+                              timeout=600)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return json.loads(proc.stdout.strip().splitlines()[-1])
+
+    team, alone = child(3), child(0)
+    assert team["helpers"] == 3 and alone["helpers"] == 0
+    assert team["hashes"] == alone["hashes"]
+
+
 @pytest.mark.parametrize("pieces", [2, 3])
 def test_pieces_do_not_depend_on_the_list_capacity(crowded, split_small, pieces):
     # a scan's members share one capacity, grown by any member's overflow: the same pairs

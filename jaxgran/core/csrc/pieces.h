@@ -75,7 +75,7 @@ class Team {
   // started ends the list, and the caller sees the count in `helpers()`)
   explicit Team(int64_t helpers) {
     try {
-      for (int64_t t = 0; t < helpers; ++t) threads_.emplace_back([this] { serve(); });
+      for (int64_t t = 0; t < helpers; ++t) threads_.emplace_back([this, t] { serve(t); });
     } catch (const std::system_error&) {
     }
   }
@@ -90,8 +90,10 @@ class Team {
   // microseconds, as much as a short piece): set by `JaxgranTeamSpin`
   std::atomic<int64_t> spin_us{50};
 
-  // Hands `job` to the helpers; false (nothing handed) where another caller has the team.
-  bool start(std::shared_ptr<const std::function<void()>> job) {
+  // Hands `job` to the first `wanted` helpers (the others let it pass: a call of fewer
+  // pieces than the team has threads wakes no more of them than it has pieces for); false
+  // (nothing handed) where another caller has the team.
+  bool start(std::shared_ptr<const std::function<void()>> job, int64_t wanted) {
     if (forked.load(std::memory_order_relaxed)) return false;
     if (busy_.exchange(true, std::memory_order_acquire)) {
       refusals.fetch_add(1, std::memory_order_relaxed);
@@ -99,6 +101,7 @@ class Team {
     }
     std::lock_guard<std::mutex> lock(mutex_);
     job_ = std::move(job);
+    wanted_.store(wanted, std::memory_order_relaxed);  // (published by the generation's store)
     generation_.fetch_add(1, std::memory_order_release);
     if (sleepers_ > 0) wake_.notify_all();
     return true;
@@ -107,7 +110,8 @@ class Team {
   void finish() { busy_.store(false, std::memory_order_release); }
 
  private:
-  void serve() {
+  // Helper number `index` (0, 1, ...): runs each job it is among the `wanted` of.
+  void serve(int64_t index) {
 #if defined(__linux__)
     pthread_setname_np(pthread_self(), "jaxgran-team");  // (as `top -H` and /proc show it)
 #endif
@@ -115,7 +119,11 @@ class Team {
     for (;;) {
       const auto until =
           std::chrono::steady_clock::now() + std::chrono::microseconds(spin_us.load());
-      for (int polls = 0; generation_.load(std::memory_order_acquire) == seen; ++polls) {
+      for (int polls = 0;; ++polls) {
+        const uint64_t now = generation_.load(std::memory_order_acquire);
+        // a job that does not want this helper passes it without the mutex
+        if (now != seen && index >= wanted_.load(std::memory_order_relaxed)) seen = now;
+        if (now != seen) break;
         cpu_relax();
         if ((polls & 63) == 63 && std::chrono::steady_clock::now() > until) break;
       }
@@ -126,9 +134,9 @@ class Team {
         wake_.wait(lock, [&] { return generation_.load(std::memory_order_acquire) != seen; });
         --sleepers_;
         seen = generation_.load(std::memory_order_acquire);
-        job = job_;
+        if (index < wanted_.load(std::memory_order_relaxed)) job = job_;
       }
-      (*job)();
+      if (job) (*job)();
     }
   }
   std::vector<std::thread> threads_;
@@ -137,6 +145,7 @@ class Team {
   std::atomic<uint64_t> generation_{0};
   std::shared_ptr<const std::function<void()>> job_;
   int64_t sleepers_ = 0;
+  std::atomic<int64_t> wanted_{0};
   std::atomic<bool> busy_{false};
 };
 
@@ -156,12 +165,13 @@ class Workers {
     if (team_ != nullptr) return team_->helpers() + 1;
     return pool_ != nullptr ? std::max<int64_t>(1, pool_->num_threads()) : 1;
   }
-  // `work` on the calling thread and on other threads: every helper of the team (each finds
-  // the pieces left, if any), or up to count - 1 tasks of XLA's pool.
+  // `work` on the calling thread and on up to count - 1 other threads: the team's first
+  // helpers (each finds the pieces left, if any), or tasks of XLA's pool.
   template <typename Work>
   void hand_off(int64_t count, const Work& work) {
     if (team_ != nullptr) {
-      const bool started = team_->start(std::make_shared<const std::function<void()>>(work));
+      const bool started =
+          team_->start(std::make_shared<const std::function<void()>>(work), count - 1);
       work();
       if (started) team_->finish();
       return;
