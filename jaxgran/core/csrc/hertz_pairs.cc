@@ -259,8 +259,10 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
   static thread_local std::vector<double> scratch;
   const int64_t pieces = split.pieces;
   const size_t private_size = pieces > 1 ? 3 * static_cast<size_t>(n_mobile) : 0;
-  scratch.resize(pieces * private_size);
-  double* __restrict own = scratch.data();  // [pieces, n_mobile, 3] where pieces > 1
+  scratch.resize((pieces - 1) * private_size);
+  // [pieces - 1, n_mobile, 3] where pieces > 1: the buffers of pieces 1, 2, ... (piece 0
+  // scatters into the outputs)
+  double* __restrict own = scratch.data();
   auto loop = periodic_y ? (update_spring ? law_loop<true, true> : law_loop<true, false>)
                          : (update_spring ? law_loop<false, true> : law_loop<false, false>);
   // slots [k0, k1): the law into per-slot results (no stores to particles: vectorizable),
@@ -293,20 +295,22 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
     for (int64_t m = 0; m < n_mobile; ++m) tq[m] *= r[m];
     return;
   }
-  // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer; then (phase
-  // two) the buffers summed in piece order, rows split over the pool
+  // each piece: its slots' law, scattered into its own [n_mobile, 3] buffer, piece 0 into
+  // the outputs themselves (as the serial kernel does); then (phase two) the other pieces'
+  // buffers added in piece order, rows split over the pool.
   // Each piece zeros and fills only the rows its slots touch, [lo, hi): from the least to the
   // largest index of its pairs (slots are sorted by i and j < i, and with rows in spatial
   // order a piece's partners lie mostly near its own rows: 80% of all rows at two pieces on
   // dense packings). A row outside a piece's range gets nothing from it, so the sum skips it
-  // there: the same bits as summing its zeros (a sum from +0.0 never becomes -0.0).
+  // there: the same bits as summing its zeros (a sum from +0.0 never becomes -0.0). For the
+  // same reason piece 0's sums, made from +0.0 in the outputs, are the bits its buffer added
+  // to zeros gave; phase two zeros the rows outside piece 0's range.
   static thread_local std::vector<int64_t> ranges;
   ranges.assign(2 * pieces, 0);
   int64_t* __restrict range = ranges.data();
   auto law_and_scatter = [&](int64_t p) {
-    double* buffer = own + p * private_size;
     const int64_t k0 = split.begin(p), k1 = split.filled_end(p);
-    int64_t lo = n_mobile, hi = 0;
+    int64_t lo = n_mobile, hi = n_mobile;
     if (k1 > k0) {  // (both sides of every slot: no reliance on the list's order)
       int32_t least = pi[k0], most = pi[k0];
       for (int64_t k = k0; k < k1; ++k) {
@@ -319,18 +323,30 @@ void grain_forces_one(const double* __restrict x, const double* __restrict v,
     }
     range[2 * p] = lo;
     range[2 * p + 1] = hi;
+    if (p == 0) {
+      for (int64_t m = 2 * lo; m < 2 * hi; ++m) f[m] = 0.0;
+      for (int64_t m = lo; m < hi; ++m) tq[m] = 0.0;
+      law_and_scatter_slots(k0, k1, f, tq, 2, 1);
+      return;
+    }
+    double* buffer = own + (p - 1) * private_size;
     for (int64_t m = 3 * lo; m < 3 * hi; ++m) buffer[m] = 0.0;
     law_and_scatter_slots(k0, k1, buffer, buffer + 2, 3, 3);
   };
   run_two_phases(pool, pieces, law_and_scatter, [&](int64_t p) {
-    // rows [m0, m1): zeros, then each piece's buffer added over the rows of its range, in
-    // piece order (a row's sum is the same sequence of additions from +0.0 as a loop over
-    // the pieces per row; the loops over whole ranges have no branch and vectorize)
+    // rows [m0, m1): zeros outside piece 0's range, then each later piece's buffer added
+    // over the rows of its range, in piece order (a row's sum is the same sequence of
+    // additions from +0.0 as a loop over the pieces per row; the loops over whole ranges have
+    // no branch and vectorize)
     const int64_t m0 = row_begin(n_mobile, pieces, p), m1 = row_begin(n_mobile, pieces, p + 1);
-    for (int64_t m = 2 * m0; m < 2 * m1; ++m) f[m] = 0.0;
-    for (int64_t m = m0; m < m1; ++m) tq[m] = 0.0;
-    for (int64_t q = 0; q < pieces; ++q) {
-      const double* __restrict b = own + q * private_size;
+    const int64_t first_lo = std::clamp(range[0], m0, m1);
+    const int64_t first_hi = std::clamp(range[1], first_lo, m1);
+    for (int64_t m = 2 * m0; m < 2 * first_lo; ++m) f[m] = 0.0;
+    for (int64_t m = 2 * first_hi; m < 2 * m1; ++m) f[m] = 0.0;
+    for (int64_t m = m0; m < first_lo; ++m) tq[m] = 0.0;
+    for (int64_t m = first_hi; m < m1; ++m) tq[m] = 0.0;
+    for (int64_t q = 1; q < pieces; ++q) {
+      const double* __restrict b = own + (q - 1) * private_size;
       const int64_t a = std::max(m0, range[2 * q]), e = std::min(m1, range[2 * q + 1]);
       for (int64_t m = a; m < e; ++m) {
         f[2 * m] += b[3 * m];
