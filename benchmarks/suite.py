@@ -4,7 +4,7 @@ LAMMPS (1 and 2 processes) on the same data.
 
     python benchmarks/suite.py [--sizes 2000 8000 32000 188000] [--batches 1 2 4 8]
         [--batch-n 2000] [--steps 2000] [--no-lammps] [--lammps-max-n 300000]
-        [--data 188000=paper.data] [--rounds 3]
+        [--data 188000=paper.data] [--rounds 3] [--repeats 3]
 
 For each size, in a fresh worker process (so that the peak RSS is that size's):
 
@@ -19,9 +19,10 @@ For each size, in a fresh worker process (so that the peak RSS is that size's):
   part of the step). N counts atoms (a dumbbell's two lobes are two), and so does
   `--lammps-max-n`;
 - **step**: `simulate` with the bare observables (drag, N_c), after a warm-up that compiles
-  the chunk and the rebuild, `--steps` steps (rebuilds included; a timed call in which the
-  lists grew, which recompiles, is timed again from where it ended, up to twice, and the
-  discarded calls are listed in the JSON);
+  the chunk and the rebuild, `--repeats` calls of `--steps` steps one after another
+  (rebuilds included), the fastest of them (all are in the JSON; a call in which the lists
+  grew, which recompiles, is set aside and another made, up to twice, and the discarded calls
+  are listed in the JSON);
 - **run**: the same, continuing, with `analysis.observer` (contacts re-evaluated at every
   sample: stress per particle, profile ahead, angular distribution, contact types, overlap
   guard), sampling every 100 steps as a drag run does; coarse-grained field frames are not
@@ -84,7 +85,7 @@ def configuration(n_target: int, files: dict | None = None):
     return repr(h), be.atoms_for(h), h, "lattice"
 
 
-def worker(source: str, steps: int) -> dict:
+def worker(source: str, steps: int, repeats: int = 3) -> dict:
     import jax
 
     import jaxgran
@@ -110,21 +111,25 @@ def worker(source: str, steps: int) -> dict:
         return state, lists, info, time.perf_counter() - t0
 
     # each phase continues from the last one's state and lists: a warm-up that compiles the
-    # chunk and the rebuild (and lets the lists grow to the contacts that form), then the timed
-    # call; the sampled-analyses run comes after the bare one
-    # call; the sampled-analyses run comes after the bare one. A timed call in which the lists
-    # grew (a reallocation compiles the chunk anew, seconds) is timed again from where it
-    # ended, up to twice: the figure is the stepping's, not a compilation's
+    # chunk and the rebuild (and lets the lists grow to the contacts that form), then
+    # `repeats` timed calls, one after another, of which the fastest is the figure (as
+    # cpu_pool.py's workers do: benchmarks/RESULTS.md, "One timed call or the best of three");
+    # the sampled-analyses run comes after the bare one. A
+    # timed call in which the lists grew (a reallocation compiles the chunk anew, seconds) is
+    # set aside and another made, up to twice: the figure is the stepping's, not a compilation's
     state, lists = state0, lists0
     for name, observe in (("step", None), ("run", analysis.observer(be.DT))):
         state, lists, warm_info, warm = timed(state, lists, WARMUP, observe)
-        discarded = []
-        for _ in range(3):
+        kept, discarded = [], []
+        while len(kept) < repeats:
             state, lists, info, wall = timed(state, lists, steps, observe)
-            if info.reallocations == 0:
-                break
-            discarded.append(dict(wall_s=wall, reallocations=info.reallocations))
+            if info.reallocations == 0 or len(discarded) == 2:
+                kept.append((wall, info))
+            else:
+                discarded.append(dict(wall_s=wall, reallocations=info.reallocations))
+        wall, info = min(kept, key=lambda item: item[0])
         out[name] = dict(pps=system.n_mobile * steps / wall, wall_s=wall, warmup_s=warm,
+                         walls_s=[w for w, _ in kept],
                          rebuilds=info.rebuilds, reallocations=info.reallocations,
                          warmup_reallocations=warm_info.reallocations,
                          discarded_for_reallocation=discarded,
@@ -133,8 +138,9 @@ def worker(source: str, steps: int) -> dict:
     return out
 
 
-def run_worker(source: str, steps: int, threads: int) -> dict:
-    cmd = [sys.executable, os.path.abspath(__file__), "--worker", source, "--steps", str(steps)]
+def run_worker(source: str, steps: int, threads: int, repeats: int = 3) -> dict:
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", source, "--steps", str(steps),
+           "--repeats", str(repeats)]
     env = dict(os.environ, JAXGRAN_CPU_THREADS=str(threads))
     proc = subprocess.run(cmd, capture_output=True, text=True, check=False, env=env)
     if proc.returncode != 0:
@@ -255,12 +261,14 @@ def main(argv=None):
     ap.add_argument("--out", default=None)
     ap.add_argument("--rounds", type=int, default=1,
                     help="run each worker and LAMMPS this many times, alternated; keep the best")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="timed calls per worker, one after another; keep the fastest")
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.steps % be.SAMPLE_EVERY:
         ap.error(f"--steps must be a multiple of {be.SAMPLE_EVERY}")
     if a.worker is not None:
-        print("RESULT " + json.dumps(worker(a.worker, a.steps)), flush=True)
+        print("RESULT " + json.dumps(worker(a.worker, a.steps, a.repeats)), flush=True)
         return
 
     try:
@@ -282,7 +290,7 @@ def main(argv=None):
         row["core_round_trip_ns"] = [core_round_trip_ns()]
         for _ in range(a.rounds):  # alternated: a swing of the host falls on every setting
             for threads in a.threads:
-                j = run_worker(source, a.steps, threads)
+                j = run_worker(source, a.steps, threads, a.repeats)
                 row["jaxgran_rounds"].setdefault(str(threads), []).append(j["step"]["pps"])
                 best = row["jaxgran"].get(str(threads))
                 if best is None or j["step"]["pps"] > best["step"]["pps"]:
@@ -312,7 +320,7 @@ def main(argv=None):
     with open(out, "w") as fh:
         json.dump(dict(date=datetime.datetime.now().isoformat(timespec="seconds"),
                        command=" ".join(["python", "benchmarks/suite.py"] + sys.argv[1:]),
-                       steps=a.steps, warmup_steps=WARMUP, dt=be.DT,
+                       steps=a.steps, warmup_steps=WARMUP, repeats=a.repeats, dt=be.DT,
                        machine=be.machine_info(lammps_version), sizes=rows, batches=brows,
                        table_markdown=md), fh, indent=1)
     print(f"\nwrote {out}")
