@@ -75,7 +75,14 @@ class Team {
   // started ends the list, and the caller sees the count in `helpers()`)
   explicit Team(int64_t helpers) {
     try {
-      for (int64_t t = 0; t < helpers; ++t) threads_.emplace_back([this, t] { serve(t); });
+      for (int64_t t = 0; t < helpers; ++t) {
+        threads_.emplace_back([this, t] { serve(t); });
+#if defined(__linux__)
+        // named here, not by the helper itself: the name is there (`top -H`, /proc) once the
+        // team exists, however late the helper first runs on a loaded machine
+        pthread_setname_np(threads_.back().native_handle(), "jaxgran-team");
+#endif
+      }
     } catch (const std::system_error&) {
     }
   }
@@ -112,9 +119,6 @@ class Team {
  private:
   // Helper number `index` (0, 1, ...): runs each job it is among the `wanted` of.
   void serve(int64_t index) {
-#if defined(__linux__)
-    pthread_setname_np(pthread_self(), "jaxgran-team");  // (as `top -H` and /proc show it)
-#endif
     uint64_t seen = 0;
     for (;;) {
       const auto until =
