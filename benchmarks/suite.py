@@ -85,7 +85,7 @@ def configuration(n_target: int, files: dict | None = None):
     return repr(h), be.atoms_for(h), h, "lattice"
 
 
-def worker(source: str, steps: int, repeats: int = 3) -> dict:
+def worker(source: str, steps: int, repeats: int) -> dict:
     import jax
 
     import jaxgran
@@ -113,8 +113,8 @@ def worker(source: str, steps: int, repeats: int = 3) -> dict:
     # each phase continues from the last one's state and lists: a warm-up that compiles the
     # chunk and the rebuild (and lets the lists grow to the contacts that form), then
     # `repeats` timed calls, one after another, of which the fastest is the figure (as
-    # cpu_pool.py's workers do: benchmarks/RESULTS.md, "One timed call or the best of three");
-    # the sampled-analyses run comes after the bare one. A
+    # cpu_pool.py's workers do; benchmarks/RESULTS.md, "An AVX2 Zen 1 machine": one process's
+    # calls differed by up to 1.65x); the sampled-analyses run comes after the bare one. A
     # timed call in which the lists grew (a reallocation compiles the chunk anew, seconds) is
     # set aside and another made, up to twice: the figure is the stepping's, not a compilation's
     state, lists = state0, lists0
@@ -138,7 +138,7 @@ def worker(source: str, steps: int, repeats: int = 3) -> dict:
     return out
 
 
-def run_worker(source: str, steps: int, threads: int, repeats: int = 3) -> dict:
+def run_worker(source: str, steps: int, threads: int, repeats: int) -> dict:
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", source, "--steps", str(steps),
            "--repeats", str(repeats)]
     env = dict(os.environ, JAXGRAN_CPU_THREADS=str(threads))

@@ -36,8 +36,9 @@ def test_notebook_runs(path, monkeypatch):
     try:
         client.execute()  # raises CellExecutionError with the cell's traceback on any failure
     finally:
-        for file in set(_files_under(figures)) - set(committed):
-            file.unlink()
+        for file in set(figures.rglob("*")) - set(committed):
+            if file.is_file():
+                file.unlink()
         for file, data in committed.items():
             if not file.exists() or file.read_bytes() != data:
                 file.write_bytes(data)
