@@ -42,6 +42,11 @@ def grain_area_fraction(atoms: AtomData, h: float) -> float:
     return float(grains / (lx * (2 * h - WALL_DIAMETER) - intruder))
 
 
+#: the cell offsets of a 3 x 3 stencil, rows of y
+_STENCIL_DY = np.repeat([-1, 0, 1], 3)
+_STENCIL_DX = np.tile([-1, 0, 1], 3)
+
+
 class _PlacedDisks:
     """Placed disks (all of radius <= cell / 2) binned in square cells: the cell list that
     random insertion tests each candidate against (not the homogeneity check's
@@ -60,28 +65,29 @@ class _PlacedDisks:
 
     def cells(self, x, y):
         ix = np.floor((x + 0.5 * self.lx) / self.cx).astype(np.int64) % self.nx
-        iy = np.clip(np.floor((y - self.y_low) / self.cy).astype(np.int64), 0, self.ny - 1)
-        return ix, iy
+        iy = np.floor((y - self.y_low) / self.cy).astype(np.int64)
+        return ix, np.minimum(np.maximum(iy, 0), self.ny - 1)  # np.clip's checks cost more
 
     def overlaps(self, x, y, r):
         """[M] bool: disk (x, y, r) overlaps a placed disk."""
         ix, iy = self.cells(x, y)
-        hit = np.zeros(len(x), bool)
-        for dy in (-1, 0, 1):
-            jy = np.clip(iy + dy, 0, self.ny - 1)
-            for dx in (-1, 0, 1):
-                idx = self.slots[jy * self.nx + (ix + dx) % self.nx]  # [M, capacity]
-                valid = idx >= 0
-                k = np.where(valid, idx, 0)
-                ddx = x[:, None] - self.x[k]
-                ddx -= self.lx * np.round(ddx / self.lx)
-                ddy = y[:, None] - self.y[k]
-                reach = r[:, None] + self.r[k]
-                hit |= np.any(valid & (ddx * ddx + ddy * ddy < reach * reach), axis=1)
-        return hit
+        # the 3 x 3 cells around each disk in one gather, [M, 9 capacity]: the insertion's
+        # last grains come one or two per batch, where nine small gathers cost most of its time
+        jy = np.minimum(np.maximum(iy[:, None] + _STENCIL_DY, 0), self.ny - 1)
+        jx = (ix[:, None] + _STENCIL_DX) % self.nx
+        idx = self.slots[jy * self.nx + jx].reshape(len(x), -1)
+        valid = idx >= 0
+        k = np.where(valid, idx, 0)
+        ddx = x[:, None] - self.x[k]
+        ddx -= self.lx * np.round(ddx / self.lx)
+        ddy = y[:, None] - self.y[k]
+        reach = r[:, None] + self.r[k]
+        return np.any(valid & (ddx * ddx + ddy * ddy < reach * reach), axis=1)
 
     def add(self, x, y, r):
         m = len(x)
+        if m == 0:
+            return
         ix, iy = self.cells(x, y)
         cell = iy * self.nx + ix
         order = np.argsort(cell, kind="stable")
