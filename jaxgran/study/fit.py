@@ -530,7 +530,9 @@ def _minimize(model, u, iterations, tolerance, start, say):
         return optax.apply_updates(u, updates), state, value
 
     u = jnp.asarray(u, jnp.float64)
-    state = optimizer.init(u)
+    # optax's initial state holds weakly typed scalars that its updates return strongly
+    # typed: cast them now, or `iterate` is traced and compiled a second time at iteration 1
+    state = jax.tree.map(lambda leaf: jnp.asarray(leaf, leaf.dtype), optimizer.init(u))
     history = []
     for k in range(iterations + 1):
         model.checked_series(u)  # a step the lists could not follow is refused, not fitted
