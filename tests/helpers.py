@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxgran import integrate
+from jaxgran import integrate, native
 from jaxgran.lammps_data import AtomData
 
 
@@ -105,3 +105,17 @@ def study_module(path: str):
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
+
+
+def export_every_platform(function, platform, targets, *args):
+    """`jax.export.export` of a new jit of `function` at `args` for `platform`, every
+    platform's branch traced (`native.EVERY_PLATFORM`: this process has CPUs only), the
+    native `targets` allowed."""
+    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
+    every = native.EVERY_PLATFORM
+    native.EVERY_PLATFORM = True
+    try:
+        return jax.export.export(jax.jit(lambda *a: function(*a)), platforms=(platform,),
+                                 disabled_checks=allow)(*args)
+    finally:
+        native.EVERY_PLATFORM = every

@@ -5,6 +5,7 @@ box kinds and both spring modes; its gradient and its `vmap`), the cell-list reb
 jax-md's list (the same pair set, overflow reported), the springs carried to a rebuilt list
 against the JAX path's sorted search, and the `JAXGRAN_NATIVE` switch."""
 
+import dataclasses
 import functools
 import os
 import shutil
@@ -15,7 +16,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from helpers import crowded_lattice
+from helpers import crowded_lattice, export_every_platform
 from jaxgran import forces, integrate, native
 from jaxgran.core import intruder
 from jaxgran import neighbors as nl
@@ -178,7 +179,8 @@ def test_carried_springs_are_the_jax_paths(crowded, bigger, monkeypatch):
 
     native_out = [jax.jit(f)(lists, new, state.springs) for f in (carry, batch)]
     monkeypatch.setattr(native, "available", lambda: False)
-    jax_out = [jax.jit(f)(lists, new, state.springs) for f in (carry, batch)]
+    # new functions: a second jit of the same one would reuse its trace, the native path's
+    jax_out = [jax.jit(lambda *a, f=f: f(*a))(lists, new, state.springs) for f in (carry, batch)]
     for a, b in zip(native_out, jax_out, strict=True):
         for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b),
                         strict=True):
@@ -188,9 +190,8 @@ def test_carried_springs_are_the_jax_paths(crowded, bigger, monkeypatch):
     np.testing.assert_array_equal(np.asarray(native_out[1].grain)[0], moved_springs)
     monkeypatch.undo()
     for platform, expected in (("cpu", True), ("cuda", False)):
-        exported = jax.export.export(jax.jit(carry), platforms=(platform,), disabled_checks=[
-            jax.export.DisabledSafetyCheck.custom_call(native.SPRING_SLOTS_TARGET)])(
-            lists, new, state.springs)
+        exported = export_every_platform(carry, platform, [native.SPRING_SLOTS_TARGET], lists,
+                                         new, state.springs)
         assert (native.SPRING_SLOTS_TARGET in exported.mlir_module()) == expected, platform
 
 
@@ -255,9 +256,8 @@ def test_the_displacement_check_is_the_jax_value(crowded, split, monkeypatch):
     gradient = jax.grad(lambda x: check(x, intruder) + jnp.sum(x))(position)
     np.testing.assert_array_equal(np.asarray(gradient), np.ones(position.shape))
     for platform, expected in (("cpu", True), ("cuda", False)):
-        exported = jax.export.export(jax.jit(check), platforms=(platform,), disabled_checks=[
-            jax.export.DisabledSafetyCheck.custom_call(native.DISPLACEMENT_TARGET)])(
-            position, intruder)
+        exported = export_every_platform(check, platform, [native.DISPLACEMENT_TARGET],
+                                         position, intruder)
         assert (native.DISPLACEMENT_TARGET in exported.mlir_module()) == expected, platform
 
 
@@ -338,16 +338,41 @@ def test_other_platforms_lower_the_jax_law(crowded):
     step_targets = (native.TARGET, native.DRIFT_TARGET, native.KICK_TARGET)
     if system.has_intruder:
         step_targets += (native.INTRUDER_TARGET,)
-    allow = [jax.export.DisabledSafetyCheck.custom_call(t)
-             for t in (*step_targets, native.HALF_LIST_TARGET)]
+    allowed = (*step_targets, native.HALF_LIST_TARGET)
     step = jax.jit(lambda s, lst: integrate.step(s, system, lst, FRICTIONAL, DT))
     rebuild = jax.jit(lambda s, lst: nl.rebuild(lst, s, system, skin))
     for function, targets in ((step, step_targets), (rebuild, (native.HALF_LIST_TARGET,))):
         for platform, expected in (("cpu", True), ("cuda", False)):
-            exported = jax.export.export(function, platforms=(platform,),
-                                         disabled_checks=allow)(state, lists)
+            exported = export_every_platform(function, platform, allowed, state, lists)
             for target in targets:
                 assert (target in exported.mlir_module()) == expected, (target, platform)
+
+
+def test_a_cpu_only_process_traces_the_cpu_branch_alone_with_the_same_results(crowded,
+                                                                               monkeypatch):
+    # platform_dependent traces (and differentiates) every platform's branch; where JAX has
+    # CPUs only, the step holds the native calls alone, and computes the same bits
+    system, state, lists = crowded
+    assert native.cpu_only()
+
+    def forces_after_steps(scale):
+        params = dataclasses.replace(FRICTIONAL, kn=FRICTIONAL.kn * scale)
+        s = jax.lax.fori_loop(0, 3, lambda _, s: integrate.step(s, system, lists, params, DT),
+                              state)
+        return jnp.sum(s.particles.force ** 2)
+
+    def traced(run):  # a new function each time: JAX's caches of traces do not apply
+        return run(lambda scale: jax.value_and_grad(forces_after_steps)(scale))
+
+    alone = traced(lambda f: jax.make_jaxpr(f)(1.0))
+    one = traced(lambda f: jax.jit(f)(1.0))
+    monkeypatch.setattr(native, "EVERY_PLATFORM", True)
+    both = traced(lambda f: jax.make_jaxpr(f)(1.0))
+    every = traced(lambda f: jax.jit(f)(1.0))
+    assert "platform_index" not in str(alone) and "platform_index" in str(both)
+    assert float(one[1]) != 0.0
+    for a, b in zip(one, every, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
 
 
 def test_switch_values_and_build_errors(tmp_path, monkeypatch):

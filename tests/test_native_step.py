@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from helpers import crowded_lattice
+from helpers import crowded_lattice, export_every_platform
 from jaxgran import integrate, native
 from jaxgran.core.state import replace
 
@@ -277,10 +277,9 @@ def test_other_platforms_lower_the_jax_halves_vjp(crowded, native_vjps):
         return jnp.sum(_advance(integrate.step, state, system, lists, params, 2)
                        .particles.velocity ** 2)
 
-    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in native.ALL_TARGETS]
     for platform, expected in (("cpu", True), ("cuda", False)):
-        exported = jax.export.export(jax.jit(jax.grad(speed)), platforms=(platform,),
-                                     disabled_checks=allow)(jg.ContactParams().kn)
+        exported = export_every_platform(jax.grad(speed), platform, native.ALL_TARGETS,
+                                         jg.ContactParams().kn)
         text = exported.mlir_module()
         for target in (native.DRIFT_VJP_TARGET, native.KICK_VJP_TARGET):
             assert (target in text) == expected, (platform, target)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import jaxgran as jg
-from helpers import crowded_lattice, pushed_chain
+from helpers import crowded_lattice, export_every_platform, pushed_chain
 from jaxgran import forces, native
 from jaxgran import gradients as G
 from jaxgran import neighbors as nl
@@ -321,10 +321,8 @@ def test_other_platforms_lower_the_jax_laws_vjp(config):
         return jnp.sum(force) + jnp.sum(torque) + jnp.sum(spring)
 
     targets = (native.TARGET, native.VJP_TARGET)
-    allow = [jax.export.DisabledSafetyCheck.custom_call(t) for t in targets]
     for platform, expected in (("cpu", True), ("cuda", False)):
-        exported = jax.export.export(jax.jit(jax.grad(loss)), platforms=(platform,),
-                                     disabled_checks=allow)(p.position)
+        exported = export_every_platform(jax.grad(loss), platform, targets, p.position)
         assert (native.VJP_TARGET in exported.mlir_module()) == expected, platform
 
 

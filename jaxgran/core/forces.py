@@ -96,8 +96,8 @@ def _native_or_jax(update_spring, position, velocity, spin, spring, lists, syste
         return jax_grain_forces(*args, update_spring)
 
     # the FFI target exists on the CPU only; other platforms lower the JAX law
-    return jax.lax.platform_dependent(position, velocity, spin, spring, lists, system, params,
-                                      dt, cpu=on_cpu, default=elsewhere)
+    return native.by_platform(position, velocity, spin, spring, lists, system, params, dt,
+                              cpu=on_cpu, default=elsewhere)
 
 
 def _native_forward(update_spring, *args):
@@ -122,7 +122,7 @@ def _native_backward(update_spring, args, cotangent):
     def elsewhere(args, cotangent):
         return _jax_law_backward(update_spring, args, cotangent)
 
-    return jax.lax.platform_dependent(args, cotangent, cpu=on_cpu, default=elsewhere)
+    return native.by_platform(args, cotangent, cpu=on_cpu, default=elsewhere)
 
 
 _native_or_jax.defvjp(_native_forward, _native_backward)

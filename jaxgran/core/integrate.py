@@ -201,7 +201,7 @@ def _native_or_jax(name, native_half, native_vjp, jax_half):
 
     @jax.custom_vjp
     def half(*args):
-        return jax.lax.platform_dependent(*args, cpu=native_half, default=jax_half)
+        return native.by_platform(*args, cpu=native_half, default=jax_half)
 
     def forward(*args):
         return half(*args), args
@@ -212,8 +212,7 @@ def _native_or_jax(name, native_half, native_vjp, jax_half):
     def backward(args, cotangent):
         if not _native_backward_of(name):
             return jax_backward(args, cotangent)
-        return jax.lax.platform_dependent(args, cotangent, cpu=native_vjp,
-                                          default=jax_backward)
+        return native.by_platform(args, cotangent, cpu=native_vjp, default=jax_backward)
 
     half.defvjp(forward, backward)
     return half

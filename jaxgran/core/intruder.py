@@ -103,7 +103,7 @@ def _native_or_jax(update_spring: bool):
 
     @jax.custom_vjp
     def forces(*args):
-        return jax.lax.platform_dependent(*args, cpu=native_path, default=jax_path)
+        return native.by_platform(*args, cpu=native_path, default=jax_path)
 
     def forward(*args):
         # the accumulators are not saved: the outputs are them plus what the other inputs

@@ -346,6 +346,42 @@ def available() -> bool:
 _threads.register_native_team(available, start_team)  # (for `threads.start_cpu_runtime`)
 
 
+#: trace every platform's branch also where JAX has CPUs only (`by_platform`): to export a
+#: program for another platform from such a process (`jax.export.export(...,
+#: platforms=("cuda",))`); set by `JAXGRAN_TRACE_ALL_PLATFORMS=1`, read at trace time (a
+#: change within a process needs `jax.clear_caches()`: JAX reuses a function's traces)
+EVERY_PLATFORM = os.environ.get("JAXGRAN_TRACE_ALL_PLATFORMS", "").strip() not in ("", "0")
+
+
+def by_platform(*args, cpu, default):
+    """`jax.lax.platform_dependent(*args, cpu=cpu, default=default)`, with `cpu` alone
+    where JAX has no device but CPUs (`cpu_only`) and `EVERY_PLATFORM` is off.
+
+    `platform_dependent` traces, and under `jax.grad` differentiates, every branch, and the
+    JAX laws' branch is most of the tracing of a step and of its gradient; where no other
+    platform can run the program, that branch is never used. On a GPU machine both are
+    kept, so that a program can still be placed on either.
+    """
+    if cpu_only() and not EVERY_PLATFORM:
+        return cpu(*args)
+    return jax.lax.platform_dependent(*args, cpu=cpu, default=default)
+
+
+@functools.lru_cache(maxsize=1)
+def cpu_only() -> bool:
+    """Whether every device of JAX's default backend is a CPU and no GPU or TPU backend
+    is present (asked once per process)."""
+    if any(device.platform != "cpu" for device in jax.devices()):
+        return False
+    for platform in ("gpu", "tpu"):
+        try:
+            jax.devices(platform)
+        except RuntimeError:
+            continue
+        return False
+    return True
+
+
 def unavailable_reason() -> str | None:
     """Why the JAX law runs instead of the kernel in this process (None: the kernel runs),
     without the warning `available` gives; `JAXGRAN_NATIVE=require` still raises

@@ -475,8 +475,8 @@ def rebuild(lists: ContactLists, state: State, system: System, skin: float) -> C
         return (pair_i, pair_j, count > capacity), nbrs
 
     if position.dtype == jnp.float64 and native.available():
-        pairs, nbrs = jax.lax.platform_dependent(position, lists.jaxmd, cpu=on_cpu,
-                                                 default=with_jaxmd)
+        pairs, nbrs = native.by_platform(position, lists.jaxmd, cpu=on_cpu,
+                                          default=with_jaxmd)
     else:
         pairs, nbrs = with_jaxmd(position, lists.jaxmd)
     return _finish(nbrs, state, system, skin, lists.intruder_neighbors.shape[0], capacity,
@@ -527,7 +527,7 @@ def carry_springs(old: ContactLists, new: ContactLists, springs: Springs) -> Spr
 
     pairs = (old.pair_i, old.pair_j, new.pair_i, new.pair_j)
     if springs.grain.dtype == jnp.float64 and native.available():
-        slot = jax.lax.platform_dependent(*pairs, cpu=by_rows, default=by_sorted_keys)
+        slot = native.by_platform(*pairs, cpu=by_rows, default=by_sorted_keys)
     else:
         slot = by_sorted_keys(*pairs)
     grain = jnp.where(slot[None] >= 0, springs.grain[:, jnp.maximum(slot, 0)], 0.0)
@@ -557,8 +557,8 @@ def max_displacement_sq(position, intruder_position, lists: ContactLists, system
     arrays = tuple(jax.lax.stop_gradient(a) for a in (
         position, lists.reference, intruder_position, lists.intruder_reference))
     if position.dtype == jnp.float64 and native.available():
-        return jax.lax.platform_dependent(*arrays, cpu=native.max_displacement_sq,
-                                          default=_jax_max_displacement_sq)
+        return native.by_platform(*arrays, cpu=native.max_displacement_sq,
+                                   default=_jax_max_displacement_sq)
     return _jax_max_displacement_sq(*arrays)
 
 
