@@ -364,7 +364,10 @@ def by_platform(*args, cpu, default):
     """
     if cpu_only() and not EVERY_PLATFORM:
         return cpu(*args)
-    return jax.lax.platform_dependent(*args, cpu=cpu, default=default)
+    # new functions: the switch under platform_dependent caches each branch's trace on its
+    # function, and a branch such as `drift` reads PIECES or IN_PLACE while it is traced
+    return jax.lax.platform_dependent(*args, cpu=lambda *a: cpu(*a),
+                                      default=lambda *a: default(*a))
 
 
 @functools.lru_cache(maxsize=1)
