@@ -67,6 +67,20 @@ def test_gradient_matches_central_differences(window, name):
     assert window["grads"][name] != 0.0
 
 
+def test_a_gradient_at_other_parameter_values_reuses_the_compiled_window(window):
+    # the parameters' values are arguments of the program, not constants in it: a loop over
+    # mu (a notebook's) neither traces nor compiles the window anew
+    before = G._value_and_grad._cache_size()
+    value, grads, _ = G.drag_gradient(window["state"], window["system"], window["lists"],
+                                      jg.ContactParams(mu=0.41), DT, wrt=G.PARAMETERS,
+                                      skin=window["skin"], setup=True, **WINDOW)
+    assert G._value_and_grad._cache_size() == before
+    # ... and computes there: the forward window at mu = 0.41 (a program of its own)
+    assert value != window["value"]
+    assert value == pytest.approx(window["mean_drag"](mu=0.41), rel=1e-12)
+    assert grads["mu"] != window["grads"]["mu"]
+
+
 def test_rebuilds_inside_the_window_change_the_lists_and_keep_gradients_finite(window):
     fresh, _, _ = prepare(window["final"], window["system"], window["skin"])
 

@@ -138,21 +138,31 @@ def test_vmap_matches_members(crowded):
             np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-@pytest.mark.parametrize("native_step_backward", [False, True, None])
-def test_gradient_matches_the_jax_step(crowded, native_step_backward, monkeypatch):
-    if native_step_backward is not None:  # None: the default, the kick's kernel only
-        monkeypatch.setattr(integrate, "NATIVE_STEP_BACKWARD", native_step_backward)
+def _speed_gradient(crowded, step_function):
+    """d/dk_n of the grains' squared speeds after 30 steps of `step_function`."""
     system, state, lists = crowded
 
-    def mean_speed(kn, step_function):
+    def mean_speed(kn):
         params = jg.ContactParams(mu=0.5, kn=kn)
         final = _advance(step_function, state, system, lists, params, 30)
         return jnp.sum(final.particles.velocity ** 2) + jnp.sum(final.bodies.spin ** 2)
 
-    kn = jg.ContactParams().kn
-    got = jax.grad(mean_speed)(kn, integrate._native_step)
-    want = jax.grad(mean_speed)(kn, integrate._jax_step)
-    np.testing.assert_allclose(got, want, rtol=1e-9)
+    return jax.grad(mean_speed)(jg.ContactParams().kn)
+
+
+@pytest.fixture(scope="module")
+def jax_step_gradient(crowded):
+    """`_speed_gradient` of the JAX step (the reference of each native variant below)."""
+    return _speed_gradient(crowded, integrate._jax_step)
+
+
+@pytest.mark.parametrize("native_step_backward", [False, True, None])
+def test_gradient_matches_the_jax_step(crowded, jax_step_gradient, native_step_backward,
+                                       monkeypatch):
+    if native_step_backward is not None:  # None: the default, the kick's kernel only
+        monkeypatch.setattr(integrate, "NATIVE_STEP_BACKWARD", native_step_backward)
+    got = _speed_gradient(crowded, integrate._native_step)
+    np.testing.assert_allclose(got, jax_step_gradient, rtol=1e-9)
 
 
 @pytest.mark.parametrize("dumbbell_fraction", [0.0, 1.0])
@@ -285,23 +295,20 @@ def test_other_platforms_lower_the_jax_halves_vjp(crowded, native_vjps):
             assert (target in text) == expected, (platform, target)
 
 
-@pytest.mark.parametrize("wrt", ["density", "viscous", "dt"])
-def test_gradient_through_the_custom_vjp_matches_the_jax_step(crowded, wrt, native_vjps):
+def test_gradient_through_the_custom_vjp_matches_the_jax_step(crowded, native_vjps):
     # the halves' constants (every mass and inertia scaled, as `rho_A` does), the damping
     # rate and dt reach the native vjps through `_native_or_jax`: the gradient against the JAX
-    # step's
+    # step's, in the three scale factors at once (one program each way, not three)
     system, state, lists = crowded
 
     def speed(x, step_function):
-        s, p, dt = system, jg.ContactParams(mu=0.5, viscous=200.0), DT
-        if wrt == "density":
-            s = replace(system, mass=system.mass * x, disk_inertia=system.disk_inertia * x,
-                           body_mass=system.body_mass * x,
-                           body_inertia=system.body_inertia * x)
-        elif wrt == "viscous":
-            p = jg.ContactParams(mu=0.5, viscous=200.0 * x)
-        else:
-            dt = DT * x
+        density, viscous, time_step = x
+        s = replace(system, mass=system.mass * density,
+                    disk_inertia=system.disk_inertia * density,
+                    body_mass=system.body_mass * density,
+                    body_inertia=system.body_inertia * density)
+        p = jg.ContactParams(mu=0.5, viscous=200.0 * viscous)
+        dt = DT * time_step
 
         def body(c, _):
             return step_function(c, s, lists, p, dt), None
@@ -309,7 +316,8 @@ def test_gradient_through_the_custom_vjp_matches_the_jax_step(crowded, wrt, nati
         final = jax.lax.scan(body, state, None, length=5)[0]
         return jnp.sum(final.particles.velocity ** 2) + jnp.sum(final.bodies.spin ** 2)
 
-    got = jax.jit(jax.grad(lambda x: speed(x, integrate._native_step)))(1.0)
-    want = jax.jit(jax.grad(lambda x: speed(x, integrate._jax_step)))(1.0)
-    assert float(want) != 0.0
+    ones = jnp.ones(3)
+    got = jax.jit(jax.grad(lambda x: speed(x, integrate._native_step)))(ones)
+    want = jax.jit(jax.grad(lambda x: speed(x, integrate._jax_step)))(ones)
+    assert np.all(np.asarray(want) != 0.0), want  # each of density, viscous, dt matters
     np.testing.assert_allclose(got, want, rtol=1e-9)

@@ -138,11 +138,16 @@ def _positions(state: State, rows):
     return jnp.concatenate([state.particles.position, state.intruder.position[None]])[rows]
 
 
+def _traced(base: dict) -> dict:
+    """`base` as float64 arrays: an argument the programs trace, so that a new value (the
+    gradient at another mu, say) reuses the compiled program instead of tracing it anew."""
+    return {name: jnp.asarray(value, jnp.float64) for name, value in base.items()}
+
+
 @functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
-                                             "skin", "setup", "base_items", "remat"))
-def _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
-            sample_every, skin, setup, base_items, remat=True):
-    base = dict(base_items)
+                                             "skin", "setup", "remat"))
+def _window(theta, state, system, lists, params, dt, mask, base, n_chunks, chunk_samples,
+            sample_every, skin, setup, remat=True):
     state, system, params = apply_parameters(theta, state, system, params, base, dt)
     if setup:
         # the lists' pair masses must be those of theta already for the setup forces
@@ -188,20 +193,19 @@ def window_mean_drag(theta: dict, state: State, system: System, lists, params: C
     check_float64(state.particles.position, "window_mean_drag")
     n = n_chunks * chunk_samples
     mask = jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float64)
-    return _window(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
-                   sample_every, float(skin), bool(setup), tuple(sorted(base.items())),
-                   bool(remat))
+    return _window(theta, state, system, lists, params, dt, mask, _traced(base), n_chunks,
+                   chunk_samples, sample_every, float(skin), bool(setup), bool(remat))
 
 
 @functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",
-                                             "skin", "setup", "base_items"))
-def _value_and_grad(theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
-                    sample_every, skin, setup, base_items):
+                                             "skin", "setup"))
+def _value_and_grad(theta, state, system, lists, params, dt, mask, base, n_chunks,
+                    chunk_samples, sample_every, skin, setup):
     """`_window` and its gradient in theta as one compiled program: jit of a fresh
     `jax.value_and_grad` would re-derive and recompile the backward pass at every call."""
     def window(th):
-        return _window(th, state, system, lists, params, dt, mask, n_chunks, chunk_samples,
-                       sample_every, skin, setup, base_items)
+        return _window(th, state, system, lists, params, dt, mask, base, n_chunks,
+                       chunk_samples, sample_every, skin, setup)
 
     return jax.value_and_grad(window, has_aux=True)(theta)
 
@@ -226,17 +230,16 @@ def drag_gradient(state: State, system: System, lists, params: ContactParams, dt
     n = n_chunks * chunk_samples
     mask = jnp.ones(n) if mask is None else jnp.asarray(mask, jnp.float64)
     (value, (moved_sq, overflow, final)), grads = _value_and_grad(
-        theta, state, system, lists, params, dt, mask, n_chunks, chunk_samples, sample_every,
-        float(skin), bool(setup), tuple(sorted(base.items())))
+        theta, state, system, lists, params, dt, mask, _traced(base), n_chunks, chunk_samples,
+        sample_every, float(skin), bool(setup))
     _check_lists(float(moved_sq), bool(overflow), skin)
     return float(value), {k: float(v) for k, v in grads.items()}, final
 
 
 @functools.partial(jax.jit, static_argnames=("n_windows", "n_chunks", "chunk_samples",
-                                             "sample_every", "skin", "base_items"))
-def _series(theta, state, system, lists, params, dt, n_windows, n_chunks, chunk_samples,
-            sample_every, skin, base_items, rows=None):
-    base = dict(base_items)
+                                             "sample_every", "skin"))
+def _series(theta, state, system, lists, params, dt, base, n_windows, n_chunks, chunk_samples,
+            sample_every, skin, rows=None):
     state, system, params = apply_parameters(theta, state, system, params, base, dt)
     lists, state = _rebuilt(lists, state, system, skin)
     state = evaluate_forces(state, system, lists, params, dt, False)
@@ -285,9 +288,8 @@ def window_series(theta: dict, state: State, system: System, lists, params: Cont
     """
     check_float64(state.particles.position, "window_series")
     rows = None if rows is None else jnp.asarray(rows, jnp.int32)
-    return _series(theta, state, system, lists, params, dt, int(n_windows), int(n_chunks),
-                   int(chunk_samples), int(sample_every), float(skin),
-                   tuple(sorted(base.items())), rows)
+    return _series(theta, state, system, lists, params, dt, _traced(base), int(n_windows),
+                   int(n_chunks), int(chunk_samples), int(sample_every), float(skin), rows)
 
 
 class ListsDidNotHold(ValueError):
