@@ -65,29 +65,41 @@ def test_runs_started_side_by_side_get_different_cores(tmp_path):
 
 
 @pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
-@pytest.mark.parametrize("atoms, env, cores, says", [
-    (500, {}, 1, "one core: 500 atoms"),
-    (5_000, {}, 1, "one core: 5000 atoms"),
-    (8_000, {}, None, "every allowed core: 8000 atoms"),
-    (50_000, {}, None, "every allowed core: 50000 atoms"),
-    (500, {"JAXGRAN_CPU_THREADS": "2"}, 2, "JAXGRAN_CPU_THREADS=2"),
+@pytest.mark.parametrize("atoms, env, cores, xla_threads, says", [
+    # a small system: XLA's pool of one thread (the steps on one core), the process on every
+    # core (XLA's compiler splits a program over them)
+    (500, {}, None, 1, "one core: 500 atoms"),
+    (5_000, {}, None, 1, "one core: 5000 atoms"),
+    (8_000, {}, None, None, "every allowed core: 8000 atoms"),
+    (50_000, {}, None, None, "every allowed core: 50000 atoms"),
+    (500, {"JAXGRAN_CPU_THREADS": "2"}, 2, 2, "JAXGRAN_CPU_THREADS=2"),
+    (50_000, {"JAXGRAN_CPU_THREADS": "1"}, 1, 1, "JAXGRAN_CPU_THREADS=1"),
 ])
 def test_the_thread_count_follows_the_system_size_unless_the_user_chose(tmp_path, atoms, env,
-                                                                        cores, says):
+                                                                        cores, xla_threads,
+                                                                        says):
     environment = {k: v for k, v in os.environ.items()
                    if k not in ("JAXGRAN_CPU_THREADS", "JAXGRAN_CPU_LIST")}
     # (XLA's pool: the native library, built anew in this cache folder, is not needed here)
     environment.update(env, JAXGRAN_CACHE_DIR=str(tmp_path), JAXGRAN_CPU_POOL="xla")
-    # as the command does: the setup, then the count by the system's size, then the backend
-    code = ("import os, jaxgran; from jaxgran.process import threads; "
+    # as the command does: the setup, then the count by the system's size, then the backend;
+    # XLA's pool threads by their name
+    code = ("import os, jax, jaxgran; from jaxgran.process import threads; "
             "jaxgran.setup(start_runtime=False); "
-            f"print(threads.choose_for({atoms})); print(len(os.sched_getaffinity(0)))")
+            f"print(threads.choose_for({atoms})); print(len(os.sched_getaffinity(0))); "
+            "jax.numpy.ones(4).sum().block_until_ready(); "
+            "names = [open(f'/proc/self/task/{t}/comm').read() "
+            "for t in os.listdir('/proc/self/task')]; "
+            "print(sum('XLAEigen' in n for n in names))")
     proc = subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True,
                           text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
-    choice, count = proc.stdout.strip().splitlines()[-2:]
+    choice, count, pool_threads = proc.stdout.strip().splitlines()[-3:]
     assert says in choice
-    assert int(count) == (cores or len(os.sched_getaffinity(0)))
+    every = len(os.sched_getaffinity(0))
+    assert int(count) == (cores or every)
+    if int(pool_threads):  # (where XLA's pool threads carry their usual name)
+        assert int(pool_threads) == (xla_threads or every)
 
 
 def test_a_bad_pool_setting_is_refused_in_one_line_naming_it():

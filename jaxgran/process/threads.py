@@ -6,7 +6,8 @@ XLA sizes its thread pool from the cores the process may run on when the backend
 task affinity map is the correct way to limit JAX's CPU usage"). The native kernels split
 their work over that pool (`core/native.py`); below `SINGLE_CORE_BELOW` atoms the second core
 gave nothing on this project's 2-core CPU (benchmarks/RESULTS.md, "A parallel native step"),
-so two one-core runs side by side then do twice the work of one two-core run.
+so two one-core runs side by side then do twice the work of one two-core run. (There the
+steps run on one thread while the process keeps its cores for XLA's compiler: `choose_for`.)
 
 `JAXGRAN_CPU_THREADS=N` in the environment, read by `jaxgran.setup()` (which the command calls
 before anything is computed; a script calls it first), restricts the process to N of its
@@ -83,10 +84,12 @@ RUNTIME = "XLA's thread pool (not set up)"
 
 
 def choose_for(n_atoms: int) -> str:
-    """The fast thread count for a run of `n_atoms`, when nothing else chose one: one core
-    (the first one no other jaxgran process claimed) below `SINGLE_CORE_BELOW` atoms, else
-    every allowed core. Nothing changes where `JAXGRAN_CPU_THREADS` or `JAXGRAN_CPU_LIST` was
-    given, or where JAX's CPU backend exists already (its pool is sized).
+    """The fast thread count for a run of `n_atoms`, when nothing else chose one: below
+    `SINGLE_CORE_BELOW` atoms the steps on one thread (`start_cpu_runtime(one_thread=True)`:
+    XLA's pool of one thread, no team; the process keeps its cores, which XLA's compiler
+    uses, so a first run compiles faster: benchmarks/RESULTS.md), else every allowed core.
+    Nothing changes where `JAXGRAN_CPU_THREADS` or `JAXGRAN_CPU_LIST` was given, or where
+    JAX's CPU backend exists already (its pool is sized).
 
     **Returns:** how the count was chosen (also `CHOICE`)."""
     global CHOICE
@@ -95,10 +98,11 @@ def choose_for(n_atoms: int) -> str:
         start_cpu_runtime()
         return CHOICE
     if n_atoms < SINGLE_CORE_BELOW and len(os.sched_getaffinity(0)) > 1:
-        limit_cpu_threads(1, "the automatic thread count")
-        CHOICE = f"one core: {n_atoms} atoms, fewer than {SINGLE_CORE_BELOW} (automatic)"
-    else:
-        CHOICE = f"every allowed core: {n_atoms} atoms (automatic)"
+        CHOICE = (f"one core: {n_atoms} atoms, fewer than {SINGLE_CORE_BELOW} (automatic; "
+                  "the steps on one thread, the compilation on every allowed core)")
+        start_cpu_runtime(one_thread=True)
+        return CHOICE
+    CHOICE = f"every allowed core: {n_atoms} atoms (automatic)"
     start_cpu_runtime()
     return CHOICE
 
@@ -122,12 +126,16 @@ def pool_setting() -> str:
     return choice(POOL_VARIABLE, POOLS, "team")
 
 
-def start_cpu_runtime() -> str:
+def start_cpu_runtime(one_thread: bool = False) -> str:
     """Make JAX's CPU backend now, for the cores this process may use: where the native
     kernels are in use and there are two or more cores (and `JAXGRAN_CPU_POOL` is not `xla`),
     XLA's pool gets a single thread and the kernels a team of one helper per other core
-    (`core.native.start_team`, registered by `register_native_team`); else XLA's pool gets every core, as JAX would make it. Nothing
-    changes where the backend exists already. Call it once the thread count is final (after
+    (`core.native.start_team`, registered by `register_native_team`); else XLA's pool gets
+    every core, as JAX would make it. With `one_thread` (`choose_for`'s small systems), XLA's
+    pool gets a single thread and the kernels no team, whatever the pool setting: the steps
+    run on one thread, while the process keeps its cores for XLA's compiler, which splits a
+    program's compilation over the cores the compiling thread may use. Nothing changes where
+    the backend exists already. Call it once the thread count is final (after
     `limit_cpu_threads` or `choose_for`): `setup()` and the command do.
 
     XLA sizes its pool from the calling thread's CPU affinity when the backend is made, so
@@ -143,11 +151,30 @@ def start_cpu_runtime() -> str:
 
     pool = pool_setting()  # (a bad value is refused whatever the cores)
     cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < 2 or pool == "xla" or _NATIVE_TEAM is None or \
-            not os.path.isdir("/proc/self/task") or not _NATIVE_TEAM[0]():
+    if len(cores) < 2 or not os.path.isdir("/proc/self/task") or (not one_thread and (
+            pool == "xla" or _NATIVE_TEAM is None or not _NATIVE_TEAM[0]())):
         jax.devices()
         RUNTIME = f"XLA's thread pool: {len(cores)} thread(s)"
         return RUNTIME
+    _backend_on_one_core(cores)
+    if one_thread:
+        RUNTIME = (f"XLA on one thread and the native kernels on it (no team); the "
+                   f"compilation on {len(cores)} cores")
+        return RUNTIME
+    helpers = _NATIVE_TEAM[1](len(cores) - 1)
+    if helpers == 0:  # (no thread could be started)
+        RUNTIME = "XLA on one thread; the native kernels on it alone (no helper could start)"
+    else:
+        RUNTIME = (f"XLA on one thread; the native kernels on {helpers + 1} threads (the XLA "
+                   f"thread and {helpers} helper(s))")
+    return RUNTIME
+
+
+def _backend_on_one_core(cores: list[int]) -> None:
+    """Make JAX's CPU backend with this thread on `cores[0]` alone (XLA then sizes its pool to
+    one thread), then give it and every thread started meanwhile all of `cores` back."""
+    import jax
+
     tasks = set(os.listdir("/proc/self/task"))
     os.sched_setaffinity(0, {cores[0]})
     try:
@@ -159,13 +186,6 @@ def start_cpu_runtime() -> str:
                 os.sched_setaffinity(int(task), set(cores))
             except OSError:  # a thread that ended meanwhile
                 pass
-    helpers = _NATIVE_TEAM[1](len(cores) - 1)
-    if helpers == 0:  # (no thread could be started)
-        RUNTIME = "XLA on one thread; the native kernels on it alone (no helper could start)"
-    else:
-        RUNTIME = (f"XLA on one thread; the native kernels on {helpers + 1} threads (the XLA "
-                   f"thread and {helpers} helper(s))")
-    return RUNTIME
 
 
 def _core_lock_folder():
