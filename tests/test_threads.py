@@ -113,3 +113,22 @@ def test_a_bad_pool_setting_is_refused_in_one_line_naming_it():
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "JAXGRAN_CPU_POOL must be one of team, xla" in lines[0], lines
+
+
+def test_without_a_cpu_affinity_jaxgran_runs_and_says_the_core_settings_cannot_apply():
+    # macOS and Windows have no os.sched_getaffinity: the import and a run must still work,
+    # and a core setting is refused in a warning instead of failing the run
+    code = ("import os, warnings; del os.sched_getaffinity, os.sched_setaffinity; "
+            "warnings.simplefilter('always'); import jax, jaxgran; jaxgran.setup(); "
+            "from jaxgran.process import threads; "
+            "print(threads.HAS_AFFINITY, threads.STARTING_CORES == tuple(range(os.cpu_count())), "
+            "threads.choose_for(500) != '', float(jax.numpy.arange(4.0).sum()))")
+    environment = {k: v for k, v in os.environ.items()
+                   if k not in ("JAXGRAN_CPU_THREADS", "JAXGRAN_CPU_LIST")}
+    proc = subprocess.run([sys.executable, "-c", code], env=dict(environment,
+                          JAXGRAN_CPU_THREADS="1"), capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert proc.stdout.split() == ["False", "True", "True", "6.0"]
+    if (os.cpu_count() or 1) > 1:
+        assert "JAXGRAN_CPU_THREADS = 1: this system" in proc.stderr
+        assert "has no CPU affinity to restrict" in proc.stderr

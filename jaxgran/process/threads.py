@@ -27,9 +27,31 @@ from __future__ import annotations
 import os
 
 ENVIRONMENT_VARIABLE = "JAXGRAN_CPU_THREADS"
+#: whether this OS lets a process read and set its CPU affinity (Linux). Elsewhere (macOS,
+#: Windows) every core counts as allowed, and the core settings cannot restrict XLA's pool:
+#: they are then refused with a warning, not applied
+HAS_AFFINITY = hasattr(os, "sched_getaffinity") and hasattr(os, "sched_setaffinity")
+
+
+def allowed_cores() -> list[int]:
+    """The cores this process may run on: its CPU affinity where the OS has one, else every
+    core of the machine."""
+    if HAS_AFFINITY:
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
+def _no_affinity(setting: str) -> None:
+    import sys
+    import warnings
+
+    warnings.warn(f"{setting}: this system ({sys.platform}) has no CPU affinity to restrict; "
+                  "XLA's CPU runtime uses every core", stacklevel=3)
+
+
 #: the cores this process could use when jaxgran was imported (before any restriction): the
 #: cores a sweep hands out to the processes it starts side by side, one each
-STARTING_CORES = tuple(sorted(os.sched_getaffinity(0)))
+STARTING_CORES = tuple(allowed_cores())
 
 
 def _backend_started() -> bool:
@@ -50,10 +72,14 @@ def limit_cpu_threads(n: int, source: str = "cpu_threads") -> None:
     Raises `ValueError` for an `n` out of range and `RuntimeError` when JAX's CPU backend
     already exists (its pool is sized; the limit would not apply to it).
     """
-    allowed = sorted(os.sched_getaffinity(0))
+    allowed = allowed_cores()
     if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= len(allowed):
         raise ValueError(f"{source} must be an integer from 1 to {len(allowed)} (the cores "
                          f"this process may use), got {n!r}")
+    if not HAS_AFFINITY:
+        if n < len(allowed):
+            _no_affinity(f"{source} = {n}")
+        return
     if _backend_started():
         if len(allowed) == n:
             return
@@ -97,7 +123,7 @@ def choose_for(n_atoms: int) -> str:
             os.environ.get("JAXGRAN_CPU_LIST", "").strip() or _backend_started():
         start_cpu_runtime()
         return CHOICE
-    if n_atoms < SINGLE_CORE_BELOW and len(os.sched_getaffinity(0)) > 1:
+    if n_atoms < SINGLE_CORE_BELOW and len(allowed_cores()) > 1:
         CHOICE = (f"one core: {n_atoms} atoms, fewer than {SINGLE_CORE_BELOW} (automatic; "
                   "the steps on one thread, the compilation on every allowed core)")
         start_cpu_runtime(one_thread=True)
@@ -150,8 +176,9 @@ def start_cpu_runtime(one_thread: bool = False) -> str:
     import jax
 
     pool = pool_setting()  # (a bad value is refused whatever the cores)
-    cores = sorted(os.sched_getaffinity(0))
-    if len(cores) < 2 or not os.path.isdir("/proc/self/task") or (not one_thread and (
+    cores = allowed_cores()
+    if len(cores) < 2 or not HAS_AFFINITY or not os.path.isdir("/proc/self/task") or (
+            not one_thread and (
             pool == "xla" or _NATIVE_TEAM is None or not _NATIVE_TEAM[0]())):
         jax.devices()
         RUNTIME = f"XLA's thread pool: {len(cores)} thread(s)"
@@ -262,6 +289,9 @@ def _cpu_list() -> None:
     if not cores or not cores <= set(range(os.cpu_count() or 1)):
         raise ValueError(f"JAXGRAN_CPU_LIST must be a comma-separated list of cores of this "
                          f"machine (0 to {os.cpu_count() - 1}), got {value!r}")
+    if not HAS_AFFINITY:
+        _no_affinity(f"JAXGRAN_CPU_LIST = {value}")
+        return
     if _backend_started() and cores != os.sched_getaffinity(0):
         # XLA's pool was sized already: narrowing the affinity now would not resize it
         raise RuntimeError(f"JAXGRAN_CPU_LIST = {value} comes too late: JAX has already made "
