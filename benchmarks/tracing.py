@@ -3,7 +3,7 @@
 
     JAXGRAN_COMPILATION_CACHE=off python benchmarks/tracing.py
 
-On the gradients notebook's small system (a lattice of 60 grains, 30% dumbbells, a 2 cm
+On the gradients notebook's small system (`tests/helpers.py`'s pushed chain: 47 grains, 14 of them dumbbells, a 2 cm
 intruder at 0.43 m/s): the mean drag over a 400-step window from step 0 (4 chunks of 5 samples
 of 20 steps, `gradients.window_mean_drag`) and its derivative in mu. For each: `jax.make_jaxpr`
 (tracing), `jit(...).lower` (tracing again, from JAX's caches, and lowering), `.compile()`,
@@ -17,7 +17,9 @@ import os
 import sys
 import time
 
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, ROOT)
+sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -26,16 +28,13 @@ import jaxgran as jg  # noqa: E402
 
 jg.setup()
 
+from helpers import pushed_chain  # noqa: E402
 from jaxgran import gradients as G  # noqa: E402
-from jaxgran.simulation import default_skin, prepare  # noqa: E402
 
 
 def main():
-    atoms = jg.lattice_atoms(lx=0.1001, h=0.04, dumbbell_fraction=0.3, intruder_diameter=0.02,
-                             spacing=1.0005, polydispersity=0.0, speed=0.05, seed=5)
-    system, state, _ = jg.from_atoms(atoms, 20.0, "disk", intruder_velocity=0.43)
-    skin = default_skin(system)
-    lists, state, _ = prepare(state, system, skin)
+    # the notebook's system: `tests/helpers.py`'s pushed chain
+    system, state, lists, skin = pushed_chain()
     params = jg.ContactParams(mu=0.5)
     base = G.parameter_values(state, system, params, 20.0)
 
