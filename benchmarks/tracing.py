@@ -4,10 +4,11 @@
     JAXGRAN_COMPILATION_CACHE=off python benchmarks/tracing.py
 
 On the gradients notebook's small system (`tests/helpers.py`'s pushed chain: 47 grains, 14
-of them dumbbells, a 2 cm intruder at 0.43 m/s): the mean drag over a 400-step window from step 0 (4 chunks of 5 samples
-of 20 steps, `gradients.window_mean_drag`) and its derivative in mu. For each: `jax.make_jaxpr`
-(tracing), `jit(...).lower` (tracing again, from JAX's caches, and lowering), `.compile()`,
-and the value in hex, so that two commits (run from two worktrees) can be compared bit for
+of them dumbbells, a 2 cm intruder at 0.43 m/s): the mean drag over a 400-step window from
+step 0 (4 chunks of 5 samples of 20 steps, `gradients.window_mean_drag`) and its derivative in
+mu. For each: `jax.make_jaxpr` (tracing), `jit(...).lower` (tracing again, from JAX's caches,
+and lowering), `.compile()`, and the value in hex, so that two commits (run from two
+worktrees) can be compared bit for
 bit. Figures in benchmarks/RESULTS.md ("Tracing the CPU branch alone").
 """
 
