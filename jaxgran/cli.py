@@ -62,7 +62,8 @@ def run(config: dict, args) -> int:
     from .study.experiment import run as run_experiment
 
     try:
-        summary = run_experiment(config, args.out, quiet=args.quiet)
+        summary = run_experiment(config, args.out, quiet=args.quiet,
+                                 figure_workers=getattr(args, "figure_workers", 0))
     except RunError as err:
         print(f"jaxgran run: {err}\n(what was measured until then is in "
               f"{args.out or config['output']['dir']})", file=sys.stderr)
@@ -403,6 +404,17 @@ def _setup_process(command: str) -> None:
         refuse(command, err)
 
 
+def _figure_workers() -> int:
+    """The figure workers of a run (`report.figure_workers.default_count`); a bad
+    `JAXGRAN_FIGURE_WORKERS` is an input error."""
+    from .report.figure_workers import default_count
+
+    try:
+        return default_count()
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
+
+
 def _native() -> int:
     from .core import native
 
@@ -484,6 +496,7 @@ def _dispatch(args) -> int:
         from .study.experiment import check_config
 
         check_config(config)  # a velocity list, a time step too large: refused here
+        args.figure_workers = _figure_workers()
     if args.command == "scan":
         from .study.scans import plan
 

@@ -34,7 +34,7 @@ import re
 
 import numpy as np
 
-from ..core.bodies import AREAL_DENSITY
+from ..core.constants import AREAL_DENSITY
 from . import atomic
 from .errors import InputError
 

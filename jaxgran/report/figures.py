@@ -33,7 +33,8 @@ import numpy as np
 
 from ..io import atomic
 
-__all__ = ["RunView", "draw_fit", "run_figures", "scan_figures"]
+__all__ = ["RUN_FIGURES", "RunView", "draw_fit", "drag_figure", "run_figure", "run_figure_names",
+           "run_figures", "scan_figures"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -153,32 +154,42 @@ def draw_angular(axes, reduced: dict, label: str | None = None):
             ax.axvline(edge, color="0.8", lw=0.8)
 
 
-def _run_stats(folder: Path, view: RunView, reduced: dict) -> list[Path]:
-    title = view.title
-    out = []
+def _reduced(folder: Path) -> dict:
+    return json.loads((folder / "analysis.json").read_text())
+
+
+def _stress_profile(folder: Path, view: RunView) -> Path:
+    reduced = _reduced(folder)
     fig, ax = subplots(figsize=(5.5, 4))
     draw_profile(ax, reduced)
     fit = reduced["profile"]["fit"]
-    ax.set_title(f"{title}\nsigma_s = {_num(reduced['sigma_s']):.3g} +- "
+    ax.set_title(f"{view.title}\nsigma_s = {_num(reduced['sigma_s']):.3g} +- "
                  f"{_num(reduced.get('sigma_s_err')):.2g} N/m^2 over "
                  f"{fit['fit_bins']} bins" + ("" if fit["reached_mean"] else
                                                " (never reaches the mean)"), fontsize=8)
     ax.legend(fontsize=7)
-    out.append(_save(fig, folder / "stress_profile.png"))
+    return _save(fig, folder / "stress_profile.png")
+
+
+def _stress_pdf(folder: Path, view: RunView) -> Path:
     fig, ax = subplots(figsize=(5.5, 4))
-    draw_pdf(ax, reduced)
-    ax.set_title(title, fontsize=8)
+    draw_pdf(ax, _reduced(folder))
+    ax.set_title(view.title, fontsize=8)
     if ax.get_lines():
         ax.legend(fontsize=7)
-    out.append(_save(fig, folder / "stress_pdf.png"))
+    return _save(fig, folder / "stress_pdf.png")
+
+
+def _angular(folder: Path, view: RunView) -> Path:
     fig, axes = subplots(1, 2, figsize=(10, 3.8))
-    draw_angular(axes, reduced)
-    fig.suptitle(title, fontsize=9)
-    out.append(_save(fig, folder / "angular.png"))
-    return out
+    draw_angular(axes, _reduced(folder))
+    fig.suptitle(view.title, fontsize=9)
+    return _save(fig, folder / "angular.png")
 
 
-def _contact_types(folder: Path, view: RunView, samples: dict) -> Path:
+def _contact_types(folder: Path, view: RunView) -> Path:
+    with np.load(folder / "samples.npz") as z:
+        samples = {k: z[k] for k in ("step", "contacts_a", "contacts_b")}
     travel = view.velocity * view.dt * samples["step"]
     fig, ax = subplots(figsize=(6, 3.5))
     ax.plot(travel, samples["contacts_a"], lw=0.8, label="a: both lobes on one partner")
@@ -264,6 +275,41 @@ def _force_chains(folder: Path, view: RunView) -> Path:
     return _save(fig, folder / "force_chains.png")
 
 
+#: a run folder's figures: the file each one writes, the function that draws it and the files
+#: it reads (drawn only where they all exist), in the order `run_figures` draws them
+RUN_FIGURES = {
+    "stress_profile.png": (_stress_profile, ("analysis.json",)),
+    "stress_pdf.png": (_stress_pdf, ("analysis.json",)),
+    "angular.png": (_angular, ("analysis.json",)),
+    "contact_types.png": (_contact_types, ("samples.npz",)),
+    "fields.png": (_fields, ("fields.npz",)),
+    "force_chains.png": (_force_chains, ("snapshot.npz", "final.data")),
+}
+
+
+def _view_of(folder: str | Path, view: RunView | dict | None = None) -> RunView:
+    """The `RunView` of `run_figures`' arguments: `view` itself, a resolved config dict's
+    view, or (None) the view of the folder's `config.toml` as it is."""
+    import tomllib
+
+    if view is None:
+        view = tomllib.loads((Path(folder) / "config.toml").read_text())
+    return RunView.from_config(view) if isinstance(view, dict) else view
+
+
+def run_figure_names(folder: str | Path) -> list[str]:
+    """The names (`RUN_FIGURES`) of the figures a run folder's files allow."""
+    folder = Path(folder)
+    return [name for name, (_, needs) in RUN_FIGURES.items()
+            if all((folder / need).exists() for need in needs)]
+
+
+def run_figure(folder: str | Path, view: RunView, name: str) -> Path:
+    """Draw the run folder's figure `name` (a key of `RUN_FIGURES`). **Returns:** its path."""
+    draw, _ = RUN_FIGURES[name]
+    return draw(Path(folder), view)
+
+
 def run_figures(folder: str | Path, view: RunView | dict | None = None, *,
                 config: dict | None = None) -> list[Path]:
     """Every figure a run folder's files allow (see the module docstring).
@@ -276,27 +322,21 @@ def run_figures(folder: str | Path, view: RunView | dict | None = None, *,
     `config=` is the old name of `view`, kept for callers that pass it by keyword.
 
     **Returns:** the files written."""
-    import tomllib
+    view = _view_of(folder, config if view is None else view)
+    return [run_figure(folder, view, name) for name in run_figure_names(folder)]
 
-    folder = Path(folder)
-    view = config if view is None else view
-    if view is None:
-        view = tomllib.loads((folder / "config.toml").read_text())
-    if isinstance(view, dict):
-        view = RunView.from_config(view)
-    written = []
-    if (folder / "analysis.json").exists():
-        reduced = json.loads((folder / "analysis.json").read_text())
-        written += _run_stats(folder, view, reduced)
-    if (folder / "samples.npz").exists():
-        with np.load(folder / "samples.npz") as z:
-            samples = {k: z[k] for k in z.files}
-        written.append(_contact_types(folder, view, samples))
-    if (folder / "fields.npz").exists():
-        written.append(_fields(folder, view))
-    if (folder / "snapshot.npz").exists() and (folder / "final.data").exists():
-        written.append(_force_chains(folder, view))
-    return written
+
+def drag_figure(path: str | Path, travel, drag, transient: float, title: str) -> Path:
+    """`drag.png`: the drag `[T]` (N) against the intruder's travel `[T]` (m), the end of the
+    transient (m) marked. **Returns:** `path`."""
+    fig, ax = subplots(figsize=(6, 3.5))
+    ax.plot(travel, drag, lw=0.6)
+    ax.axvline(transient, color="0.6", ls="--", lw=0.8)
+    ax.set_xlabel("intruder travel (m)")
+    ax.set_ylabel("drag F_D (N)")
+    ax.set_title(title)
+    fig.tight_layout()
+    return atomic.save_figure(fig, path, dpi=120)
 
 
 # --------------------------------------------------------------------------------------------

@@ -71,10 +71,10 @@ from ..engine.simulation import SimulationError, simulate
 from ..core.state import State, System, replace  # noqa: F401  (experiment.replace: used by callers)
 from ..io.systems import from_atoms, to_atoms
 from ..io.trajectory import TrajectoryWriter, frame_from_state
+from ..report.figures import RUN_FIGURES
 
 ANALYSIS_FILES = ("samples.npz", "analysis.json", "fields.npz", "snapshot.npz", "final.data")
-FIGURES = ("stress_profile.png", "stress_pdf.png", "angular.png", "contact_types.png",
-           "fields.png", "force_chains.png")
+FIGURES = tuple(RUN_FIGURES)
 
 
 # --------------------------------------------------------------------------------------------
@@ -391,19 +391,19 @@ def plot(out_dir: str | Path) -> list[Path]:
 def plot_drag(folder: Path, samples: dict, config: dict) -> None:
     """`drag.png` of a run folder: the drag against the intruder's travel, the transient
     marked."""
-    from ..report.figures import subplots
+    from ..report.figures import drag_figure
 
-    fig, ax = subplots(figsize=(6, 3.5))
+    drag_figure(*_drag_figure_args(folder, samples, config))
+
+
+def _drag_figure_args(folder: Path, samples: dict, config: dict) -> tuple:
+    """The arguments of `figures.drag_figure` for a run's samples and config."""
     run = RunSettings.from_config(config)
     travelled = velocity_of(config) * run.dt * np.asarray(samples["step"], float)
-    ax.plot(travelled, samples["drag"], lw=0.6)
-    ax.axvline(run.transient, color="0.6", ls="--", lw=0.8)
-    ax.set_xlabel("intruder travel (m)")
-    ax.set_ylabel("drag F_D (N)")
-    ax.set_title(f"V = {velocity_of(config):g} m/s, mu = {config['contact']['mu']:g}, "
-                 f"phi = {config['system']['phi']:g}")
-    fig.tight_layout()
-    atomic.save_figure(fig, folder / "drag.png", dpi=120)
+    title = (f"V = {velocity_of(config):g} m/s, mu = {config['contact']['mu']:g}, "
+             f"phi = {config['system']['phi']:g}")
+    return (Path(folder) / "drag.png", travelled, np.asarray(samples["drag"]), run.transient,
+            title)
 
 
 def _until(samples: dict, done: int) -> dict:
@@ -457,13 +457,24 @@ def _file_geometry(atoms, config: dict) -> str:
 
 
 def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
-        _resume: bool = False) -> dict:
+        _resume: bool = False, *, figure_workers: int = 0) -> dict:
     """Run the drag experiment of a resolved config into `out_dir` (default `output.dir`).
+
+    `figure_workers` processes (`report.figure_workers`; the `jaxgran` command starts
+    `figure_workers.default_count()`) start with the run and draw its figures at the end; 0
+    draws them in this process. The figures are the same either way.
 
     **Returns:** the summary (also written to `summary.json`). **Raises:** `RunError` when a
     guard stops the run (NaN, overlaps beyond `run.max_overlap` of a radius); the folder then
     holds everything measured until then. `cfg.ConfigError` for a time step too large.
     """
+    from ..report.figure_workers import FigureWorkers
+
+    with FigureWorkers(figure_workers) as workers:  # they warm up while the run computes
+        return _run(config, out_dir, quiet, _resume, workers)
+
+
+def _run(config: dict, out_dir, quiet: bool, _resume: bool, workers) -> dict:
     folder = Path(out_dir or config["output"]["dir"])
     say = (lambda text: None) if quiet else (lambda text: print(text, flush=True))
     resuming = _resume and (folder / "checkpoint.npz").exists()
@@ -590,11 +601,18 @@ def run(config: dict, out_dir: str | Path | None = None, quiet: bool = False,
     summary = summarize(config, samples, n_grains, steps, wall, extra)
     _atomic_write(folder / "summary.json", _json(summary))
     (folder / "checkpoint.npz").unlink(missing_ok=True)  # finished: nothing to resume
-    plot_drag(folder, samples, config)
-    from ..report.figures import run_figures
-
-    run_figures(folder, run_view(config))
+    workers.draw(figure_jobs(folder, samples, config))
     return summary
+
+
+def figure_jobs(folder: Path, samples: dict, config: dict) -> list[tuple[str, tuple]]:
+    """The figures of a finished run folder as jobs of `FigureWorkers.draw`: `drag.png` of
+    `samples`, then those of `figures.run_figures` that the folder's files allow."""
+    from ..report.figures import run_figure_names
+
+    view = run_view(config)
+    return ([("drag_figure", _drag_figure_args(folder, samples, config))]
+            + [("run_figure", (folder, view, name)) for name in run_figure_names(folder)])
 
 
 def _joined(pieces) -> dict:
@@ -650,8 +668,8 @@ def resume(out_dir: str | Path, quiet: bool = False) -> dict:
     return run(config, folder, quiet=quiet, _resume=True)
 
 
-__all__ = ["RunError", "check_config", "check_time_step", "collision_time", "plot",
-           "prepare_run", "resume", "run", "step_count", "summarize"]
+__all__ = ["RunError", "check_config", "check_time_step", "collision_time", "figure_jobs",
+           "plot", "prepare_run", "resume", "run", "step_count", "summarize"]
 
 
 
