@@ -82,7 +82,8 @@ class FigureWorkers:
         for _ in range(count if sys.executable else 0):
             try:
                 self._workers.append(subprocess.Popen(
-                    [sys.executable, "-c", BOOT, root], stdin=subprocess.PIPE,
+                    # -P: the working folder's files never shadow numpy or matplotlib
+                    [sys.executable, "-P", "-c", BOOT, root], stdin=subprocess.PIPE,
                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL))
             except OSError:  # no process to be had: the figures are drawn here
                 break
