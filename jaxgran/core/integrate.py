@@ -14,6 +14,8 @@ Wall disks never move and receive no force (`fix freeze`).
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -302,6 +304,18 @@ def measure(state: State, system: System, lists: ContactLists, dt):
     )
 
 
+@functools.partial(jax.jit, static_argnames=("observe",))
+def _sample(state: State, system: System, lists: ContactLists, params: ContactParams, dt,
+            observe=None) -> dict:
+    """One sample of `run_chunk`: `measure`, and `observe`'s observables. Jitted on its own so
+    that a chunk traces it once: the `jax.eval_shape` that sizes the sample buffers and the
+    loop's body share the trace (XLA inlines the call: the same program)."""
+    sample = measure(state, system, lists, dt)
+    if observe is not None:
+        sample.update(observe(state, system, lists, params))
+    return sample
+
+
 def run_chunk(state: State, system: System, lists: ContactLists, params: ContactParams, dt,
               n_samples, capacity: int, sample_every: int, observe=None):
     """`n_samples * sample_every` steps with fixed lists, one sample after every
@@ -327,10 +341,7 @@ def run_chunk(state: State, system: System, lists: ContactLists, params: Contact
         return (state, jnp.maximum(moved_sq, d2)), None
 
     def sample_of(state):
-        sample = measure(state, system, lists, dt)
-        if observe is not None:
-            sample.update(observe(state, system, lists, params))
-        return sample
+        return _sample(state, system, lists, params, dt, observe=observe)
 
     buffers = jax.tree_util.tree_map(
         lambda s: jnp.zeros((capacity,) + s.shape, s.dtype), jax.eval_shape(sample_of, state))
