@@ -94,7 +94,7 @@ def grain_cutoff(system: System, skin: float) -> float:
 
 
 def intruder_cutoff(system: System, skin: float) -> float:
-    r_max = float(np.max(np.asarray(system.radius[: system.n_mobile]), initial=0.0))
+    r_max = float(np.max(np.asarray(system.radius)[: system.n_mobile], initial=0.0))
     return float(system.intruder_radius) + r_max + skin
 
 
@@ -204,7 +204,8 @@ def _jaxmd_allocate_compiled(lists: _JaxmdLists, position) -> partition.Neighbor
     # jax-md's `allocate`: max_occupancy = int(occupancy x multiplier), at most the
     # candidates' length and the format's limit
     capacity = min(int(int(occupancy) * multiplier), found.idx.shape[-1], limit)
-    idx = jnp.asarray(np.asarray(found.idx)[:, :capacity])
+    # put, not `jnp.asarray`: that copies through a program of its own (jax 0.10)
+    idx = jax.device_put(np.asarray(found.idx)[:, :capacity])
     return dataclasses.replace(found, idx=idx, max_occupancy=capacity)
 
 
@@ -297,7 +298,7 @@ def allocate(state: State, system: System, skin: float, intruder_capacity: int |
         if pair_capacity is None:
             pair_capacity = _kept(int(pair_multiplier * pair_count) + 64, pair_count,
                                   kept_pairs)
-    arrays = _list_arrays_jit(nbrs.idx, nbrs.did_buffer_overflow, state, system, skin,
+    arrays = _list_arrays_jit(nbrs.idx, _buffer_overflow(nbrs), state, system, skin,
                               int(intruder_capacity), round_capacity(pair_capacity))
     return ContactLists(**arrays, jaxmd=nbrs, cutoff=float(cutoff))
 
@@ -534,6 +535,15 @@ def carry_springs(old: ContactLists, new: ContactLists, springs: Springs) -> Spr
     return Springs(grain=grain, intruder=_carry_intruder(old, new, springs))
 
 
+def _buffer_overflow(nbrs: partition.NeighborList) -> np.ndarray:
+    """jax-md's `did_buffer_overflow` of host-side lists, on the host (the same `uint8` code):
+    as a JAX operation it is one more program at every start."""
+    code = np.asarray(nbrs.error.code)
+    overflow = code & np.asarray(partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW
+                                 | partition.PartitionErrorCode.CELL_LIST_OVERFLOW, code.dtype)
+    return overflow
+
+
 def _carry_intruder(old: ContactLists, new: ContactLists, springs: Springs):
     match = (new.intruder_neighbors[:, None] == old.intruder_neighbors[None, :]) & (
         new.intruder_candidate[:, None]
@@ -542,9 +552,11 @@ def _carry_intruder(old: ContactLists, new: ContactLists, springs: Springs):
 
 
 def empty_springs(lists: ContactLists, dtype=jnp.float64) -> Springs:
+    # zeros made on the host and put on the device: `jnp.zeros` and `jnp.asarray` are each
+    # a program of their own (jax 0.10), compiled at every start
     return Springs(
-        grain=jnp.zeros((2, lists.capacity), dtype),
-        intruder=jnp.zeros(lists.intruder_neighbors.shape + (2,), dtype),
+        grain=jax.device_put(np.zeros((2, lists.capacity), dtype)),
+        intruder=jax.device_put(np.zeros(lists.intruder_neighbors.shape + (2,), dtype)),
     )
 
 

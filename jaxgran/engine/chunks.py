@@ -21,6 +21,8 @@ from __future__ import annotations
 import dataclasses
 import enum
 
+import numpy as np
+
 #: how far the skin may widen, a multiple of the first skin (`simulate`, `simulate_batch`)
 WIDEST_SKIN = 8.0
 
@@ -96,7 +98,8 @@ class ChunkPolicy:
     def outran(self, moved_sq) -> bool:
         """Whether a chunk whose largest squared displacement was `moved_sq` outran the
         skin (compared as given: a JAX scalar as a JAX comparison, a float as a float)."""
-        return bool(moved_sq > self.limit_sq)
+        moved = np.asarray(moved_sq)  # (on the host: an eager JAX comparison is a program)
+        return bool(moved > moved.dtype.type(self.limit_sq))
 
     def redo(self) -> Next:
         """After `outran`: the caller redoes the chunk on fresh lists; what else changes.

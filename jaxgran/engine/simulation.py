@@ -88,7 +88,7 @@ def default_skin(system: System) -> float:
     """A tenth of the smallest grain diameter (0.002 m without grains): on a dense packing
     (phi = 0.8) this halved the pairs beyond contact against 0.2 d, for a rebuild every ~200
     steps (1.3x faster)."""
-    skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius[: system.n_mobile]),
+    skin = 0.1 * 2.0 * float(np.min(np.asarray(system.radius)[: system.n_mobile],
                                     initial=np.inf))
     return skin if math.isfinite(skin) else 0.002
 
@@ -214,7 +214,8 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
             info.reallocations += realloc
             info.rebuilds += 1
             continue
-        if not bool(jnp.all(jnp.isfinite(new_state.particles.position))):
+        # on the host: an eager JAX reduction would be two more programs at every start
+        if not np.isfinite(np.asarray(new_state.particles.position)).all():
             bad = np.flatnonzero(~np.isfinite(np.asarray(new_state.particles.position)).all(1))
             raise SimulationError(
                 f"non-finite positions between steps {int(state.step)} and "

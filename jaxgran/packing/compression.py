@@ -355,7 +355,7 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
     skin = default_skin(system)
     lists, state, _ = prepare(state, system, skin)
     stuck = 0
-    grain_area = float(np.sum(np.pi * np.asarray(system.radius[: system.n_mobile]) ** 2))
+    grain_area = float(np.sum(np.pi * np.asarray(system.radius)[: system.n_mobile] ** 2))
     intruder_area = float(np.pi * system.intruder_radius**2)
     state = evaluate(state, system, lists, params, dt, False)  # forces before the first step
     # the chunk loop's policy with two differences, as this protocol has always run: the

@@ -130,8 +130,8 @@ def collision_time(system: System, params: ContactParams, speed: float) -> float
     """Duration of a head-on Hertz collision of the two smallest grains at relative speed
     `speed` (undamped): `m xi'' = -k xi^(3/2)`, `k = kn sqrt(R_eff)`, gives
     `t_c = 3.2145 (m_eff / k)^(2/5) speed^(-1/5)`."""
-    r = np.asarray(system.radius[: system.n_mobile])
-    m = np.asarray(system.contact_mass[: system.n_mobile])
+    r = np.asarray(system.radius)[: system.n_mobile]
+    m = np.asarray(system.contact_mass)[: system.n_mobile]
     if r.size == 0:
         return math.inf
     k = int(np.argmin(r))
