@@ -131,3 +131,15 @@ def test_a_bad_value_is_refused_in_one_line_before_the_run(value, capsys, monkey
     err = capsys.readouterr().err
     assert err.count("\n") == 1
     assert err.startswith(f"jaxgran run: {ENVIRONMENT_VARIABLE}={value!r}: not a whole number")
+
+
+def test_workers_end_at_once_when_the_run_stops_early():
+    import time
+
+    workers = FigureWorkers(2)
+    processes = list(workers._workers)
+    assert len(processes) == 2
+    started = time.perf_counter()
+    workers.close()  # still warming up: killed, not waited for
+    assert time.perf_counter() - started < 3.0
+    assert all(process.poll() is not None for process in processes)

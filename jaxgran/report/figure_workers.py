@@ -49,6 +49,8 @@ serve()
 """
 #: the workers' scheduling priority, below the run's (Unix `nice`)
 NICE = 10
+#: how long `close` lets an idle worker exit before it kills it
+CLOSE_WAIT_S = 0.5
 #: the longest a `draw` waits for its workers before it kills them and draws what is left
 TIMEOUT_S = 600.0
 
@@ -122,7 +124,8 @@ class FigureWorkers:
         return results
 
     def close(self) -> None:
-        """End the workers (each exits when its input closes; one that does not is killed)."""
+        """End the workers: each exits when its input closes; one still warming up (a run
+        that stopped early) or hung is killed. None is drawing: `draw` has returned."""
         for worker in self._workers:
             try:
                 worker.stdin.close()
@@ -130,7 +133,7 @@ class FigureWorkers:
                 pass
         for worker in self._workers:
             try:
-                worker.wait(timeout=5)
+                worker.wait(timeout=CLOSE_WAIT_S)
             except subprocess.TimeoutExpired:
                 worker.kill()
                 worker.wait()
