@@ -100,7 +100,7 @@ def intruder_cutoff(system: System, skin: float) -> float:
 
 @functools.lru_cache(maxsize=64)
 def _jaxmd_fns(lx: float, ly: float, periodic_y: bool, cutoff: float, capacity_multiplier: float,
-               n_disks: int, n_bodies: int, n_mobile: int) -> "_JaxmdLists":
+               n_disks: int, n_bodies: int, n_mobile: int) -> _JaxmdLists:
     """jax-md neighbor-list functions, cached so that compiled code is reused across runs."""
 
     @jax.jit  # one program, not a dozen eager operations, when jax-md allocates
