@@ -306,7 +306,7 @@ def test_the_intruder_kernel_matches_the_jax_path(crowded, update_spring):
                                                  update_spring=update_spring) if jax_path
                    else intruder.intruder_forces(*inputs, update_spring, force, torque))
         weights = (jnp.cos(force), jnp.sin(torque), 3.0, 1e6)
-        return sum(jnp.sum(o * w) for o, w in zip(outputs, weights))
+        return sum(jnp.sum(o * w) for o, w in zip(outputs, weights, strict=True))
 
     # every input's cotangent, the accumulators' (passed through) among them
     primals = (p.position, 0.5, grain_force, grain_torque, state.springs.intruder)

@@ -29,9 +29,9 @@ from ..core import neighbors as nl
 from ..core.state import State, System, replace
 from . import atomic
 
-__all__ = ["COLUMNS", "LEGACY_ROW_ORDER", "RunError", "append_timeseries", "checkpoint_info", "columns",
-           "json_text", "load_checkpoint", "load_samples", "read_timeseries", "save_checkpoint",
-           "save_samples", "write_timeseries"]
+__all__ = ["COLUMNS", "LEGACY_ROW_ORDER", "RunError", "append_timeseries", "checkpoint_info",
+           "columns", "json_text", "load_checkpoint", "load_samples", "read_timeseries",
+           "save_checkpoint", "save_samples", "write_timeseries"]
 
 COLUMNS = ("step", "t", "x_intruder", "drag", "n_contacts", "intruder_fx", "intruder_fy",
            "intruder_stress", "max_overlap", "wall_top", "wall_bottom")
