@@ -337,7 +337,7 @@ def compress(atoms: AtomData, h: float, protocol: Protocol | None = None,
                 protocol.fire_dt_max * dt, adaptive)
         except _fire.OutranSkin as err:
             give_up(str(err))
-        if not bool(jnp.all(jnp.isfinite(state.particles.position))):
+        if not np.isfinite(np.asarray(state.particles.position)).all():  # (on the host)
             give_up("FIRE relaxation gave non-finite positions")
         overlap, energy = (float(v) for v in _status(state, system, lists))
         balance = tuple(float(v) for v in _fire.force_balance(state, system, lists,

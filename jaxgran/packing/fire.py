@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 
 import jax
 import jax.numpy as jnp
@@ -256,7 +257,7 @@ def advance(state: State, system: System, lists: ContactLists, params, fire: Fir
             continue
         state, fire = new_state, new_fire
         done += n
-        if policy.accept(float(jnp.sqrt(moved_sq)), more=done < n_steps):
+        if policy.accept(math.sqrt(float(moved_sq)), more=done < n_steps):  # (on the host)
             lists, state, _ = prepare(state, system, skin, lists)
             rebuilds += 1
     return state, lists, fire, rebuilds
