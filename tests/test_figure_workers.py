@@ -3,6 +3,7 @@ this process, no JAX in a worker, what a worker cannot do drawn here, and
 `JAXGRAN_FIGURE_WORKERS`."""
 
 import shutil
+import signal
 import subprocess
 import sys
 
@@ -143,3 +144,20 @@ def test_workers_end_at_once_when_the_run_stops_early():
     workers.close()  # still warming up: killed, not waited for
     assert time.perf_counter() - started < 3.0
     assert all(process.poll() is not None for process in processes)
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs POSIX signals")
+def test_a_worker_that_hangs_is_ended_and_its_figure_drawn_here(monkeypatch, tmp_path):
+    import os
+    import time
+
+    monkeypatch.setattr(figure_workers, "TIMEOUT_S", 3.0)
+    travel = np.linspace(0, 1e-3, 11)
+    with FigureWorkers(1) as workers:
+        (worker,) = workers._workers
+        os.kill(worker.pid, signal.SIGSTOP)  # it never answers
+        started = time.perf_counter()
+        paths = workers.draw([("drag_figure", (tmp_path / "drag.png", travel, travel, 0.0, "t"))])
+        assert time.perf_counter() - started < 30
+        assert workers.drawn_here == [0] and paths[0].stat().st_size > 10_000
+        assert worker.poll() is not None  # killed

@@ -31,6 +31,7 @@ import pickle
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 __all__ = ["ENVIRONMENT_VARIABLE", "FigureWorkers", "default_count", "serve"]
@@ -109,8 +110,9 @@ class FigureWorkers:
                                     daemon=True) for w in self._workers if w.poll() is None]
         for feeder in feeders:
             feeder.start()
+        deadline = time.monotonic() + TIMEOUT_S
         for feeder in feeders:
-            feeder.join(TIMEOUT_S)
+            feeder.join(max(0.0, deadline - time.monotonic()))
         if any(feeder.is_alive() for feeder in feeders):
             self.close()  # a worker that hangs: ended, its job drawn here
             for feeder in feeders:
