@@ -38,10 +38,15 @@ import numpy as np
 from . import coarse_graining as cg
 from .angular import angle_bins, angular_distribution
 from .sampled_contacts import pair_branch, classify_dumbbell_contacts, sampled_contacts
-from ..core.neighbors import minimum_image
+from ..core.neighbors import for_steps, minimum_image
 from ..core.observables import largest_overlap
 from .stress import pressure_like, stress_from_virial, virial_from_contacts
 from .stress_profile import decline_slope, profile_centres, strip_profile
+
+#: `sampled_contacts` jitted on its own, for the programs below that call it (the chunk's
+#: sample, the field frames, the force network): traced once for all of them where their
+#: arguments agree (XLA inlines the call, so each program computes what it did)
+_contacts = jax.jit(sampled_contacts, static_argnames=("half_step",))
 
 __all__ = ["SAMPLE_KEYS", "AnalysisSpec", "FieldAverage", "FieldSpec", "field_spec",
            "force_network", "frame_fields", "observer", "reduce_samples", "sample_analyses",
@@ -129,7 +134,7 @@ def wall_forces(contacts, position, system) -> dict:
 
 def sample_analyses(state, system, lists, params, dt, analysis: AnalysisSpec) -> dict:
     """Everything `observer` samples, at one state. Jittable (`analysis` static)."""
-    c = sampled_contacts(state, system, lists, params, dt)
+    c = _contacts(state, system, lists, params, dt)
     tensors = stress_from_virial(virial_from_contacts(c, system), system)
     sigma = pressure_like(tensors["grain"])
     direction = _direction(state.intruder.velocity)
@@ -207,7 +212,7 @@ def _select(mask, capacity: int):
 def _frame_fields(state, system, lists, params, dt, origin, fields: FieldSpec, grid: cg.PointGrid,
                   max_grain_branch: float, max_intruder_branch: float, n_particles: int,
                   n_pairs: int):
-    c = sampled_contacts(state, system, lists, params, dt)
+    c = _contacts(state, system, lists, params, dt)
     p = state.particles
     grain = _grain_mask(system)
     # only what can reach the grid is deposited (the rest would be dropped off the grid): on
@@ -295,6 +300,9 @@ def frame_fields(state, system, lists, params, dt, fields: FieldSpec, origin=Non
     origin = state.intruder.position if origin is None else jnp.asarray(origin)
     reach = _reaches(grid, fields, 2 * r_max)
     n_particles, n_pairs = _capacities(system, fields, grid, reach, int(lists.pair_i.shape[0]))
+    # the lists as a chunk takes them: one program whatever the lists' cutoff, and the
+    # contacts' trace shared with the chunk's (`_contacts`)
+    lists = for_steps(lists)
     out = _frame_fields(state, system, lists, params, dt, origin, fields, grid, 2 * r_max,
                         r_max + float(system.intruder_radius), n_particles, n_pairs)
     if bool(out["missed"]):
@@ -462,7 +470,7 @@ def summary_keys(reduced: dict) -> dict:
 
 @jax.jit
 def _network(state, system, lists, params, dt):
-    c = sampled_contacts(state, system, lists, params, dt)
+    c = _contacts(state, system, lists, params, dt)
     p = state.particles.position
     start = jnp.take(p, c.pair_i, axis=0, mode="clip")
     near = jnp.take(p, c.intruder_neighbors, axis=0, mode="clip")
@@ -484,7 +492,9 @@ def force_network(state, system, lists, params, dt) -> dict:
     `kind` `[N]` (0 disk, 1 lobe, 2 wall), `intruder_position` `[2]`, `intruder_radius`,
     `lx`, `step`.
     """
-    net = {k: np.asarray(v) for k, v in _network(state, system, lists, params, dt).items()}
+    # the lists as a chunk takes them (see `frame_fields`)
+    net = {k: np.asarray(v)
+           for k, v in _network(state, system, for_steps(lists), params, dt).items()}
     on = net.pop("touching")
     n = system.n_particles
     kind = np.full(n, 2)
