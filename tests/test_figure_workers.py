@@ -147,17 +147,25 @@ def test_workers_end_at_once_when_the_run_stops_early():
 
 
 @pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs POSIX signals")
-def test_a_worker_that_hangs_is_ended_and_its_figure_drawn_here(monkeypatch, tmp_path):
+@pytest.mark.parametrize("points", [11, 20_000])
+def test_a_worker_that_hangs_is_ended_and_its_figure_drawn_here(points, monkeypatch, tmp_path):
     import os
-    import time
+    import threading
 
     monkeypatch.setattr(figure_workers, "TIMEOUT_S", 3.0)
-    travel = np.linspace(0, 1e-3, 11)
-    with FigureWorkers(1) as workers:
-        (worker,) = workers._workers
-        os.kill(worker.pid, signal.SIGSTOP)  # it never answers
-        started = time.perf_counter()
-        paths = workers.draw([("drag_figure", (tmp_path / "drag.png", travel, travel, 0.0, "t"))])
-        assert time.perf_counter() - started < 30
-        assert workers.drawn_here == [0] and paths[0].stat().st_size > 10_000
-        assert worker.poll() is not None  # killed
+    # 20 000 points are more than a pipe holds: the feeder blocks writing, not reading
+    travel = np.linspace(0, 1e-3, points)
+    workers = FigureWorkers(1)
+    (worker,) = workers._workers
+    os.kill(worker.pid, signal.SIGSTOP)  # it never answers
+    paths = []
+    drawer = threading.Thread(daemon=True, target=lambda: paths.extend(workers.draw(
+        [("drag_figure", (tmp_path / "drag.png", travel, travel, 0.0, "t"))])))
+    drawer.start()
+    drawer.join(60)
+    if drawer.is_alive():
+        worker.kill()  # so that the suite goes on
+        pytest.fail("draw hung on a worker that reads nothing")
+    assert workers.drawn_here == [0] and paths[0].stat().st_size > 10_000
+    assert worker.poll() is not None  # killed
+    workers.close()

@@ -106,17 +106,23 @@ class FigureWorkers:
         done = [False] * len(jobs)
         waiting = list(range(len(jobs)))
         lock = threading.Lock()
+        live = [w for w in self._workers if w.poll() is None]
         feeders = [threading.Thread(target=_feed, args=(w, jobs, waiting, lock, results, done),
-                                    daemon=True) for w in self._workers if w.poll() is None]
+                                    daemon=True) for w in live]
         for feeder in feeders:
             feeder.start()
         deadline = time.monotonic() + TIMEOUT_S
         for feeder in feeders:
             feeder.join(max(0.0, deadline - time.monotonic()))
         if any(feeder.is_alive() for feeder in feeders):
-            self.close()  # a worker that hangs: ended, its job drawn here
+            # a worker that hangs is killed first: its feeder may be blocked writing a large
+            # job to it (holding the pipe's lock); then its job is drawn here
+            for worker, feeder in zip(live, feeders, strict=True):
+                if feeder.is_alive():
+                    worker.kill()
             for feeder in feeders:
                 feeder.join()
+            self.close()
         from . import figures
 
         self.drawn_here = [i for i in range(len(jobs)) if not done[i]]

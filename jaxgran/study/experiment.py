@@ -610,6 +610,8 @@ def figure_jobs(folder: Path, samples: dict, config: dict) -> list[tuple[str, tu
     `samples`, then those of `figures.run_figures` that the folder's files allow."""
     from ..report.figures import run_figure_names
 
+    # absolute: a worker's working folder is the one it started in
+    folder = Path(folder).resolve()
     view = run_view(config)
     return ([("drag_figure", _drag_figure_args(folder, samples, config))]
             + [("run_figure", (folder, view, name)) for name in run_figure_names(folder)])
