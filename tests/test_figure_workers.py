@@ -169,3 +169,16 @@ def test_a_worker_that_hangs_is_ended_and_its_figure_drawn_here(points, monkeypa
     assert workers.drawn_here == [0] and paths[0].stat().st_size > 10_000
     assert worker.poll() is not None  # killed
     workers.close()
+
+
+def test_a_run_says_when_its_workers_could_not_draw(packing_file, tmp_path, monkeypatch, capsys):
+    """Workers that die at once (a broken start): the run's figures are all there, drawn in
+    its own process, and the run says so."""
+    monkeypatch.setattr(figure_workers, "BOOT", "raise SystemExit(3)")
+    config = cfg.load(overrides=SMALL + [f'packing.file="{packing_file}"'])
+    experiment.run(config, tmp_path, figure_workers=2)
+    count = 1 + len(experiment.FIGURES)
+    assert f"note: {count} of {count} figures were drawn in this process" in (
+        capsys.readouterr().out)
+    for name in ["drag.png"] + list(experiment.FIGURES):
+        assert (tmp_path / name).exists(), name

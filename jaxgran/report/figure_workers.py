@@ -90,6 +90,8 @@ class FigureWorkers:
                     stdout=subprocess.PIPE, stderr=subprocess.DEVNULL))
             except OSError:  # no process to be had: the figures are drawn here
                 break
+        #: how many workers were started
+        self.started = len(self._workers)
 
     def __enter__(self) -> FigureWorkers:
         return self

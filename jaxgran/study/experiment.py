@@ -601,7 +601,11 @@ def _run(config: dict, out_dir, quiet: bool, _resume: bool, workers) -> dict:
     summary = summarize(config, samples, n_grains, steps, wall, extra)
     _atomic_write(folder / "summary.json", _json(summary))
     (folder / "checkpoint.npz").unlink(missing_ok=True)  # finished: nothing to resume
-    workers.draw(figure_jobs(folder, samples, config))
+    jobs = figure_jobs(folder, samples, config)
+    workers.draw(jobs)
+    if workers.started and workers.drawn_here:  # slower, the same figures: said, not refused
+        say(f"note: {len(workers.drawn_here)} of {len(jobs)} figures were drawn in this "
+            "process: the figure workers could not (JAXGRAN_FIGURE_WORKERS=0 skips them)")
     return summary
 
 
