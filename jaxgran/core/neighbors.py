@@ -539,9 +539,8 @@ def _buffer_overflow(nbrs: partition.NeighborList) -> np.ndarray:
     """jax-md's `did_buffer_overflow` of host-side lists, on the host (the same `uint8` code):
     as a JAX operation it is one more program at every start."""
     code = np.asarray(nbrs.error.code)
-    overflow = code & np.asarray(partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW
-                                 | partition.PartitionErrorCode.CELL_LIST_OVERFLOW, code.dtype)
-    return overflow
+    return code & np.asarray(partition.PartitionErrorCode.NEIGHBOR_LIST_OVERFLOW
+                             | partition.PartitionErrorCode.CELL_LIST_OVERFLOW, code.dtype)
 
 
 def _carry_intruder(old: ContactLists, new: ContactLists, springs: Springs):

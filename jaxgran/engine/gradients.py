@@ -140,8 +140,9 @@ def _positions(state: State, rows):
 
 def _traced(base: dict) -> dict:
     """`base` as float64 arrays: an argument the programs trace, so that a new value (the
-    gradient at another mu, say) reuses the compiled program instead of tracing it anew."""
-    return {name: jnp.asarray(value, jnp.float64) for name, value in base.items()}
+    gradient at another mu, say) reuses the compiled program instead of tracing it anew. Put
+    from the host: `jnp.asarray` of a float is a program of its own (jax 0.10)."""
+    return {name: jax.device_put(np.asarray(value, np.float64)) for name, value in base.items()}
 
 
 @functools.partial(jax.jit, static_argnames=("n_chunks", "chunk_samples", "sample_every",

@@ -214,8 +214,9 @@ def simulate(state: State, system: System, params: ContactParams, dt: float, n_s
             info.rebuilds += 1
             continue
         # on the host: an eager JAX reduction would be two more programs at every start
-        if not np.isfinite(np.asarray(new_state.particles.position)).all():
-            bad = np.flatnonzero(~np.isfinite(np.asarray(new_state.particles.position)).all(1))
+        finite = np.isfinite(np.asarray(new_state.particles.position)).all(1)
+        if not finite.all():
+            bad = np.flatnonzero(~finite)
             raise SimulationError(
                 f"non-finite positions between steps {int(state.step)} and "
                 f"{int(new_state.step)} (particle rows {bad[:5].tolist()}); the time step may "
