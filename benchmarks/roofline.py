@@ -15,9 +15,12 @@ N = 2 000 and 8 000, grown if missing, and 32 000 if `bench_engine.py --dense` h
   constants and spring read once and the spring written once, the gathers of both partners),
   and the flops of the step's jaxpr with every elementwise operation counted once (no
   recomputation).
-- **The machine**: memory bandwidth of a large copy and of a triad `a + s b` (both 2 cores,
-  arrays far larger than the caches), the same on a 2 MiB working set (L2), and the flop rate
-  of a long fused chain of multiply-adds in float64.
+- **The machine**: memory bandwidth of a large copy and of a triad `a + s b` through XLA
+  (arrays far larger than the caches; each call writes a fresh output, so these time the
+  first touch of its pages as much as the memory), the same on a 2 MiB working set (L2), the
+  flop rate of a long fused chain of multiply-adds in float64, and the DRAM bandwidth of
+  every core at once (`all_core_bandwidth`: one numpy process per CPU, copying arrays
+  written before the clock starts), the limit the last column compares the step with.
 - **The step**: a 200-step chunk timed (median of `--repeats`), particle-steps/s, the bytes
   and flops rates it implies, and the fraction of each limit.
 
@@ -40,6 +43,7 @@ import datetime
 import json
 import os
 import statistics
+import subprocess
 import sys
 import time
 
@@ -178,14 +182,52 @@ def _jax_step_flops(state, system, lists, params) -> int:
         native.available = kept
 
 
+#: one process's share of `all_core_bandwidth`: numpy copies and in-place triads on arrays
+#: written before the clock starts (no first touch), from a common start time, best of each
+_BANDWIDTH_WORKER = """
+import sys, time
+import numpy as np
+n, start = int(sys.argv[1]), float(sys.argv[2])
+a, b, c = np.ones(n), np.full(n, 2.0), np.full(n, 3.0)
+while time.time() < start:
+    time.sleep(0.001)
+copy = triad = 0.0
+for _ in range(6):
+    t0 = time.perf_counter(); np.copyto(a, b); t = time.perf_counter() - t0
+    copy = max(copy, 2 * 8 * n / t)
+    t0 = time.perf_counter(); np.multiply(b, 1.5, out=a); np.add(a, c, out=a)
+    t = time.perf_counter() - t0
+    triad = max(triad, 5 * 8 * n / t)  # b read, a written, a and c read, a written
+print(copy, triad)
+"""
+
+
+def all_core_bandwidth(processes: int | None = None) -> dict:
+    """DRAM bandwidth of every core at once (bytes/s): `processes` (default: the CPUs) numpy
+    processes started together, each copying 256 MiB arrays and running a two-pass triad on
+    them (a multiply, then an add, in place), the sum of each one's best. XLA's copy and
+    triad in `machine_limits` run on the threads XLA uses and write a fresh 256 MiB output
+    at every call: their first touch of the pages, not the memory, is what they time.
+    """
+    processes = processes or os.cpu_count() or 1
+    start = time.time() + 1.0 + 0.2 * processes  # after every worker has allocated
+    workers = [subprocess.Popen([sys.executable, "-c", _BANDWIDTH_WORKER, str(32 * 2**20),
+                                 repr(start)], stdout=subprocess.PIPE, text=True)
+               for _ in range(processes)]
+    rates = [tuple(float(v) for v in w.communicate()[0].split()) for w in workers]
+    return dict(processes=processes, copy_bytes_per_s=sum(r[0] for r in rates),
+                triad_bytes_per_s=sum(r[1] for r in rates))
+
+
 def table(limits, rows):
     bw, l2, peak = limits["triad_bytes_per_s"], limits["l2_triad_bytes_per_s"], \
         limits["fma_flops_per_s"]
     out = ["| N | pair slots | step (us) | pps | XLA bytes / particle-step | minimum bytes | "
            "XLA flops / particle-step | minimum flops | time at DRAM triad (us) | "
            "at L2 triad (us) | at FMA rate, minimum flops (us) | measured / L2 bound | "
-           "minimum bytes / step time (GB/s) | of DRAM triad |",
-           "|" + "---|" * 14]
+           "minimum bytes / step time (GB/s) | of DRAM triad | of all cores' DRAM copy |",
+           "|" + "---|" * 15]
+    every = limits.get("all_cores", {}).get("copy_bytes_per_s")
     for r in rows:
         n = r["n_mobile"]
         t_dram = r["xla_bytes"] / bw
@@ -196,7 +238,8 @@ def table(limits, rows):
             f"{r['xla_bytes'] / n:.0f} | {r['min_bytes'] / n:.0f} | {r['xla_flops'] / n:.0f} | "
             f"{r['min_flops'] / n:.0f} | {t_dram * 1e6:.0f} | {t_l2 * 1e6:.0f} | "
             f"{t_flops * 1e6:.1f} | {r['step_s'] / t_l2:.1f} | "
-            f"{r['min_bytes'] / r['step_s'] / 1e9:.2f} | {r['min_bytes'] / r['step_s'] / bw:.2f} |")
+            f"{r['min_bytes'] / r['step_s'] / 1e9:.2f} | {r['min_bytes'] / r['step_s'] / bw:.2f} | "
+            f"{fmt(r['min_bytes'] / r['step_s'] / every if every else None, '.2f')} |")
     return "\n".join(out)
 
 
@@ -213,12 +256,18 @@ def main(argv=None):
         big = os.path.join(HERE, "data", "dense_32000_phi0.8.data")
         if os.path.exists(big):
             packings.append(big)
+    import jaxgran
+    jaxgran.setup()  # before the first computation: JAXGRAN_CPU_THREADS is read here
     limits = machine_limits()
+    limits["all_cores"] = all_core_bandwidth()
     rows = [step_costs(p, args.steps, args.repeats) for p in packings]
     print("machine: DRAM copy {:.1f} GB/s, DRAM triad {:.1f} GB/s, L2 triad {:.1f} GB/s, "
-          "float64 FMA chain {:.1f} GFLOP/s".format(
+          "float64 FMA chain {:.1f} GFLOP/s; every core at once ({} numpy processes): DRAM "
+          "copy {:.1f} GB/s, two-pass triad {:.1f} GB/s".format(
               limits["copy_bytes_per_s"] / 1e9, limits["triad_bytes_per_s"] / 1e9,
-              limits["l2_triad_bytes_per_s"] / 1e9, limits["fma_flops_per_s"] / 1e9))
+              limits["l2_triad_bytes_per_s"] / 1e9, limits["fma_flops_per_s"] / 1e9,
+              limits["all_cores"]["processes"], limits["all_cores"]["copy_bytes_per_s"] / 1e9,
+              limits["all_cores"]["triad_bytes_per_s"] / 1e9))
     print(table(limits, rows))
     out = args.out or os.path.join(
         HERE, "results", f"roofline_{datetime.date.today().isoformat()}.json")
