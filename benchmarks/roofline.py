@@ -15,12 +15,11 @@ N = 2 000 and 8 000, grown if missing, and 32 000 if `bench_engine.py --dense` h
   constants and spring read once and the spring written once, the gathers of both partners),
   and the flops of the step's jaxpr with every elementwise operation counted once (no
   recomputation).
-- **The machine**: memory bandwidth of a large copy and of a triad `a + s b` through XLA
-  (arrays far larger than the caches; each call writes a fresh output, so these time the
-  first touch of its pages as much as the memory), the same on a 2 MiB working set (L2), the
-  flop rate of a long fused chain of multiply-adds in float64, and the DRAM bandwidth of
-  every core at once (`all_core_bandwidth`: one numpy process per CPU, copying arrays
-  written before the clock starts), the limit the last column compares the step with.
+- **The machine**: the DRAM bandwidth of a large copy and of a triad on every core at once
+  (`all_core_bandwidth`: one numpy process per CPU, arrays far larger than the caches and
+  written before the clock starts), through XLA the bandwidth of a triad `a + s b` on a
+  2 MiB working set (L2), and the flop rate of a long fused chain of multiply-adds in
+  float64.
 - **The step**: a 200-step chunk timed (median of `--repeats`), particle-steps/s, the bytes
   and flops rates it implies, and the fraction of each limit.
 
@@ -101,16 +100,10 @@ def median_time(fn, *args, repeats=7):
     return statistics.median(times)
 
 
-def machine_limits(repeats=5):
-    """Bandwidth (bytes/s) of a big copy and triad, of an L2-sized triad, and the fused
-    multiply-add rate (flops/s), all through XLA on every core it uses."""
-    big = 32 * 2**20  # 256 MiB per float64 array
-    a = jnp.ones(big)
-    b = jnp.full(big, 2.0)
-    copy = jax.jit(lambda x: x + 0.0)
-    triad = jax.jit(lambda x, y: x + 1.5 * y)
-    t_copy = median_time(copy, a, repeats=repeats)
-    t_triad = median_time(triad, a, b, repeats=repeats)
+def machine_limits(every_core: dict, repeats=5):
+    """`every_core` (`all_core_bandwidth`: the DRAM bandwidth, bytes/s, of a big copy and
+    triad on every core at once) with, through XLA, the bandwidth of an L2-sized triad and
+    the fused multiply-add rate (flops/s)."""
     small = 2**17  # 1 MiB per array: three arrays in L2
     sa, sb = jnp.ones(small), jnp.full(small, 2.0)
 
@@ -130,8 +123,7 @@ def machine_limits(repeats=5):
 
     t_fma = median_time(fma_chain, sa, repeats=repeats)
     return dict(
-        copy_bytes_per_s=2 * 8 * big / t_copy,
-        triad_bytes_per_s=3 * 8 * big / t_triad,
+        **every_core,
         l2_triad_bytes_per_s=3 * 8 * small / t_small,
         fma_flops_per_s=2 * 16 * 50 * small / t_fma,
     )
@@ -203,13 +195,16 @@ print(copy, triad)
 
 
 def all_core_bandwidth(processes: int | None = None) -> dict:
-    """DRAM bandwidth of every core at once (bytes/s): `processes` (default: the CPUs) numpy
+    """DRAM bandwidth of every core at once (bytes/s): `processes` (default: the CPUs this
+    process may run on; call it before anything pins the process to fewer) numpy
     processes started together, each copying 256 MiB arrays and running a two-pass triad on
-    them (a multiply, then an add, in place), the sum of each one's best. XLA's copy and
-    triad in `machine_limits` run on the threads XLA uses and write a fresh 256 MiB output
-    at every call: their first touch of the pages, not the memory, is what they time.
+    them (a multiply, then an add, in place), the sum of each one's best. (A jitted XLA copy
+    writes a fresh 256 MiB output at every call, and runs on the threads XLA uses: it timed
+    the first touch of the pages: 2-6 GB/s on a 2-core Zen 3 against 42-58, benchmarks/RESULTS.md.)
     """
-    processes = processes or os.cpu_count() or 1
+    if processes is None:
+        processes = (len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
+                     else os.cpu_count() or 1)
     start = time.time() + 1.0 + 0.2 * processes  # after every worker has allocated
     workers = [subprocess.Popen([sys.executable, "-c", _BANDWIDTH_WORKER, str(32 * 2**20),
                                  repr(start)], stdout=subprocess.PIPE, text=True)
@@ -225,9 +220,8 @@ def table(limits, rows):
     out = ["| N | pair slots | step (us) | pps | XLA bytes / particle-step | minimum bytes | "
            "XLA flops / particle-step | minimum flops | time at DRAM triad (us) | "
            "at L2 triad (us) | at FMA rate, minimum flops (us) | measured / L2 bound | "
-           "minimum bytes / step time (GB/s) | of DRAM triad | of all cores' DRAM copy |",
-           "|" + "---|" * 15]
-    every = limits.get("all_cores", {}).get("copy_bytes_per_s")
+           "minimum bytes / step time (GB/s) | of DRAM triad |",
+           "|" + "---|" * 14]
     for r in rows:
         n = r["n_mobile"]
         t_dram = r["xla_bytes"] / bw
@@ -238,8 +232,7 @@ def table(limits, rows):
             f"{r['xla_bytes'] / n:.0f} | {r['min_bytes'] / n:.0f} | {r['xla_flops'] / n:.0f} | "
             f"{r['min_flops'] / n:.0f} | {t_dram * 1e6:.0f} | {t_l2 * 1e6:.0f} | "
             f"{t_flops * 1e6:.1f} | {r['step_s'] / t_l2:.1f} | "
-            f"{r['min_bytes'] / r['step_s'] / 1e9:.2f} | {r['min_bytes'] / r['step_s'] / bw:.2f} | "
-            f"{fmt(r['min_bytes'] / r['step_s'] / every if every else None, '.2f')} |")
+            f"{r['min_bytes'] / r['step_s'] / 1e9:.2f} | {r['min_bytes'] / r['step_s'] / bw:.2f} |")
     return "\n".join(out)
 
 
@@ -256,18 +249,18 @@ def main(argv=None):
         big = os.path.join(HERE, "data", "dense_32000_phi0.8.data")
         if os.path.exists(big):
             packings.append(big)
+    # the machine's bandwidth before jaxgran.setup(), which may pin this process (and the
+    # workers it would start) to fewer cores (process/threads.py)
+    every_core = all_core_bandwidth()
     import jaxgran
     jaxgran.setup()  # before the first computation: JAXGRAN_CPU_THREADS is read here
-    limits = machine_limits()
-    limits["all_cores"] = all_core_bandwidth()
+    limits = machine_limits(every_core)
     rows = [step_costs(p, args.steps, args.repeats) for p in packings]
-    print("machine: DRAM copy {:.1f} GB/s, DRAM triad {:.1f} GB/s, L2 triad {:.1f} GB/s, "
-          "float64 FMA chain {:.1f} GFLOP/s; every core at once ({} numpy processes): DRAM "
-          "copy {:.1f} GB/s, two-pass triad {:.1f} GB/s".format(
+    print("machine: DRAM copy {:.1f} GB/s, DRAM triad {:.1f} GB/s (every core at once, {} "
+          "processes), L2 triad {:.1f} GB/s, float64 FMA chain {:.1f} GFLOP/s".format(
               limits["copy_bytes_per_s"] / 1e9, limits["triad_bytes_per_s"] / 1e9,
-              limits["l2_triad_bytes_per_s"] / 1e9, limits["fma_flops_per_s"] / 1e9,
-              limits["all_cores"]["processes"], limits["all_cores"]["copy_bytes_per_s"] / 1e9,
-              limits["all_cores"]["triad_bytes_per_s"] / 1e9))
+              limits["processes"], limits["l2_triad_bytes_per_s"] / 1e9,
+              limits["fma_flops_per_s"] / 1e9))
     print(table(limits, rows))
     out = args.out or os.path.join(
         HERE, "results", f"roofline_{datetime.date.today().isoformat()}.json")

@@ -190,7 +190,10 @@ def run_folder(good, tmp_path):
     return folder, config
 
 
-def resume_refused(folder, capsys, message):
+def assert_resume_refused(folder, capsys, message):
+    """`jaxgran resume folder` exits non-zero with a one-line error naming checkpoint.npz
+    and `message`, and writes nothing into the folder (the tests' `no_work` fixture fails
+    any run that starts)."""
     before = sorted(p.name for p in folder.iterdir())
     status, err = outcome(["resume", str(folder)], capsys)
     assert_refused(status, err, "checkpoint.npz", message)
@@ -201,20 +204,20 @@ def test_resume_refuses_a_checkpoint_of_another_config(run_folder, capsys, no_wo
     folder, config = run_folder
     # the user's config.toml now says mu = 0.3: the checkpoint is of the run at mu = 0.5
     cfg.save(dict(config, contact=dict(config["contact"], mu=0.3)), folder / "config.toml")
-    resume_refused(folder, capsys, "was written by a run of another config")
+    assert_resume_refused(folder, capsys, "was written by a run of another config")
 
 
 def test_resume_refuses_a_checkpoint_of_another_packing(run_folder, capsys, no_work):
     folder, config = run_folder
     write_data(folder / "packing.data", random_insertion(0.15, 0.06, 0.45, 0.5,
                                                          intruder_diameter=0.02, seed=2))
-    resume_refused(folder, capsys, "grains")
+    assert_resume_refused(folder, capsys, "grains")
 
 
 def test_resume_refuses_a_broken_checkpoint(run_folder, capsys, no_work):
     folder, _ = run_folder
     (folder / "checkpoint.npz").write_bytes(b"not a zip file")
-    resume_refused(folder, capsys, "is not a readable checkpoint")
+    assert_resume_refused(folder, capsys, "is not a readable checkpoint")
 
 
 def test_resume_of_a_missing_folder(tmp_path, capsys):
